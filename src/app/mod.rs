@@ -1,0 +1,4 @@
+//! Wiring of the commands: the benchmarks (and, later, live `run` and deterministic `replay`).
+
+pub mod case_study_one;
+pub mod plot;

@@ -1,0 +1,407 @@
+//! The 3-D experience map (the paper's §III-C, DESIGN.md §2.3).
+//!
+//! An experience e_i = {P_i, V_i, pos_i}: the pose-cell centre where it was made, its view cell, and its pose in the
+//! map frame (NED, `map_from_experience`: position and yaw; roll and pitch are the attitude sensor's and are not part
+//! of the map). A link i → j stores T_ij, the pose of j in the frame of i as odometry measured it; a new experience is
+//! placed at pos_j = pos_i · T_ij. A loop closure links the current experience to an old one; the map is then
+//! corrected by the paper's Eq. 10: every experience but the first (the anchor) moves to the average of its own
+//! position and of the estimates its links give (pos_j · T_ji for an incoming link, pos_k · T_ik⁻¹ for an outgoing
+//! one), its yaw to the circular mean of the same estimates. Sweeps (in id order, each using the positions already
+//! updated) repeat until the largest move is below a tolerance, at most a set number per step; a correction not
+//! finished in one step continues in the next.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::params::ExperienceMapParams;
+use super::pose_cells::{wrapped_delta, CellCoord};
+
+/// One experience.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Experience {
+    /// Pose in the map frame (NED), yaw-only rotation.
+    pub map_from_experience: Isometry3<f64>,
+    /// Pose-cell centre when it was made, cells.
+    pub cell: CellCoord,
+    /// View cell active when it was made (none before the first view).
+    pub view: Option<usize>,
+    /// Data time at creation, µs.
+    pub t_us: u64,
+    links_out: Vec<usize>,
+    links_in: Vec<usize>,
+}
+
+/// A link between two experiences.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Link {
+    /// Source experience.
+    pub from: usize,
+    /// Target experience.
+    pub to: usize,
+    /// T_from_to: the pose of `to` in the frame of `from`, from odometry.
+    pub from_to: Isometry3<f64>,
+    /// The link closed a loop (it joined the current experience to an existing one).
+    pub loop_closure: bool,
+    /// Data time at creation, µs.
+    pub t_us: u64,
+}
+
+/// What a map update did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum MapChange {
+    /// Nothing: the current experience still fits.
+    None,
+    /// A new experience was made and linked from the previous one.
+    Created {
+        /// The new experience.
+        id: usize,
+        /// The link that joins it.
+        link: usize,
+    },
+    /// The current experience changed to an existing one.
+    Moved {
+        /// The previous current experience.
+        from: usize,
+        /// The new current experience.
+        to: usize,
+        /// A new link was made (a loop closure); `None` when the two were already linked.
+        new_link: Option<usize>,
+    },
+}
+
+/// The experience map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperienceMap {
+    params: ExperienceMapParams,
+    dims: [usize; 4],
+    /// Size of a pose cell: x/y metres, z metres, yaw radians.
+    cell_size: [f64; 3],
+    experiences: Vec<Experience>,
+    links: Vec<Link>,
+    by_view: BTreeMap<usize, Vec<usize>>,
+    current: usize,
+    correcting: bool,
+}
+
+impl ExperienceMap {
+    /// A map with one experience, the anchor, at `map_from_start`.
+    pub fn new(
+        params: &ExperienceMapParams,
+        pose_cell_dims: [usize; 4],
+        cell_size: [f64; 3],
+        map_from_start: Isometry3<f64>,
+        cell: CellCoord,
+        view: Option<usize>,
+        t_us: u64,
+    ) -> Self {
+        let mut map = Self {
+            params: params.clone(),
+            dims: pose_cell_dims,
+            cell_size,
+            experiences: Vec::new(),
+            links: Vec::new(),
+            by_view: BTreeMap::new(),
+            current: 0,
+            correcting: false,
+        };
+        map.push_experience(map_from_start, cell, view, t_us);
+        map
+    }
+
+    /// All experiences, by id.
+    pub fn experiences(&self) -> &[Experience] {
+        &self.experiences
+    }
+
+    /// All links, by id.
+    pub fn links(&self) -> &[Link] {
+        &self.links
+    }
+
+    /// The current experience's id.
+    pub fn current(&self) -> usize {
+        self.current
+    }
+
+    /// The current experience.
+    pub fn current_experience(&self) -> &Experience {
+        &self.experiences[self.current]
+    }
+
+    /// A correction is still under way.
+    pub fn is_correcting(&self) -> bool {
+        self.correcting
+    }
+
+    /// Wrapped 4-D pose-cell distance, cells.
+    pub fn cell_distance(&self, a: CellCoord, b: CellCoord) -> f64 {
+        let d = [
+            wrapped_delta(a.x, b.x, self.dims[0] as f64),
+            wrapped_delta(a.y, b.y, self.dims[1] as f64),
+            wrapped_delta(a.z, b.z, self.dims[2] as f64),
+            wrapped_delta(a.yaw, b.yaw, self.dims[3] as f64),
+        ];
+        d.iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+
+    /// The body's pose relative to experience `id` when the vehicle recognises it: the wrapped pose-cell offset of
+    /// `cell` from the experience's centre, in metres and radians, in the experience's frame. The pose-cell axes are
+    /// the map's (the packet starts at the attitude's yaw and integrates the same odometry); with a single yaw cell
+    /// the network holds no heading, and the heading stays `body_yaw_rad`, the yaw published so far.
+    pub fn body_in_experience(
+        &self,
+        id: usize,
+        cell: CellCoord,
+        body_yaw_rad: f64,
+    ) -> Isometry3<f64> {
+        let e = &self.experiences[id];
+        let [xy, z, yaw_cell] = self.cell_size;
+        let d_map = Vector3::new(
+            wrapped_delta(cell.x, e.cell.x, self.dims[0] as f64) * xy,
+            wrapped_delta(cell.y, e.cell.y, self.dims[1] as f64) * xy,
+            wrapped_delta(cell.z, e.cell.z, self.dims[2] as f64) * z,
+        );
+        let experience_yaw = yaw_of(&e.map_from_experience.rotation);
+        let d_experience =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -experience_yaw) * d_map;
+        let dyaw = if self.dims[3] == 1 {
+            body_yaw_rad - experience_yaw
+        } else {
+            wrapped_delta(cell.yaw, e.cell.yaw, self.dims[3] as f64) * yaw_cell
+        };
+        level_pose(d_experience, dyaw)
+    }
+
+    /// Applies the creation and loop-closure rules for the decoded centre `cell`, the active view cell `view` and
+    /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed. When the
+    /// current experience changes to an existing one, the new link places it where the pose cells say it is
+    /// relative to the body ([`ExperienceMap::body_in_experience`]).
+    pub fn update(
+        &mut self,
+        cell: CellCoord,
+        view: Option<usize>,
+        current_from_body: &Isometry3<f64>,
+        t_us: u64,
+    ) -> MapChange {
+        let body_yaw = yaw_of(
+            &(self.experiences[self.current].map_from_experience * current_from_body).rotation,
+        );
+        let cur = &self.experiences[self.current];
+        let d_current = self.cell_distance(cell, cur.cell);
+        let view_changed = view != cur.view;
+        if !view_changed && d_current <= self.params.create_threshold_cells {
+            return MapChange::None;
+        }
+        // The closest experience of this view in pose-cell space.
+        let best = view
+            .and_then(|v| self.by_view.get(&v))
+            .into_iter()
+            .flatten()
+            .map(|&id| (id, self.cell_distance(cell, self.experiences[id].cell)))
+            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        match best {
+            Some((id, d)) if d <= self.params.match_threshold_cells => {
+                if id == self.current {
+                    return MapChange::None;
+                }
+                let from = self.current;
+                let linked = self.experiences[from]
+                    .links_out
+                    .iter()
+                    .chain(&self.experiences[from].links_in)
+                    .any(|&l| self.links[l].from == id || self.links[l].to == id);
+                let new_link = if linked {
+                    None
+                } else {
+                    let from_to =
+                        current_from_body * self.body_in_experience(id, cell, body_yaw).inverse();
+                    Some(self.close_loop(from, id, from_to, t_us))
+                };
+                self.current = id;
+                MapChange::Moved {
+                    from,
+                    to: id,
+                    new_link,
+                }
+            }
+            _ => {
+                let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us);
+                self.current = id;
+                MapChange::Created { id, link }
+            }
+        }
+    }
+
+    /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.
+    /// # Panics
+    /// If `from` is not an experience of this map.
+    pub fn extend(
+        &mut self,
+        from: usize,
+        from_to: Isometry3<f64>,
+        cell: CellCoord,
+        view: Option<usize>,
+        t_us: u64,
+    ) -> (usize, usize) {
+        let pose = self.experiences[from].map_from_experience * from_to;
+        let id = self.push_experience(
+            level_pose(pose.translation.vector, yaw_of(&pose.rotation)),
+            cell,
+            view,
+            t_us,
+        );
+        let link = self.push_link(from, id, from_to, false, t_us);
+        (id, link)
+    }
+
+    /// Links `from` to the existing experience `to` (a loop closure) and starts a correction; returns the link's id.
+    /// # Panics
+    /// If either is not an experience of this map.
+    pub fn close_loop(
+        &mut self,
+        from: usize,
+        to: usize,
+        from_to: Isometry3<f64>,
+        t_us: u64,
+    ) -> usize {
+        let link = self.push_link(from, to, from_to, true, t_us);
+        self.correcting = true;
+        link
+    }
+
+    /// Runs up to `max_sweeps_per_step` correction sweeps if a correction is under way; returns the sweeps run and
+    /// the largest move of the last one, metres.
+    pub fn correct(&mut self) -> (usize, f64) {
+        if !self.correcting {
+            return (0, 0.0);
+        }
+        let mut last_move = 0.0;
+        for sweep in 0..self.params.max_sweeps_per_step {
+            let (moved_m, turned_rad) = self.sweep();
+            last_move = moved_m;
+            if moved_m < self.params.correction_tolerance_m
+                && turned_rad < self.params.correction_tolerance_rad
+            {
+                self.correcting = false;
+                return (sweep + 1, last_move);
+            }
+        }
+        (self.params.max_sweeps_per_step, last_move)
+    }
+
+    /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor. Returns the largest translation
+    /// (metres) and yaw (radians) move.
+    fn sweep(&mut self) -> (f64, f64) {
+        let mut max_move: f64 = 0.0;
+        let mut max_turn: f64 = 0.0;
+        for i in 1..self.experiences.len() {
+            let own = self.experiences[i].map_from_experience;
+            let own_yaw = yaw_of(&own.rotation);
+            let mut sum = own.translation.vector;
+            let (mut sin_sum, mut cos_sum) = own_yaw.sin_cos();
+            let mut n = 1.0;
+            let mut add = |est: Isometry3<f64>| {
+                sum += est.translation.vector;
+                let (s, c) = yaw_of(&est.rotation).sin_cos();
+                sin_sum += s;
+                cos_sum += c;
+                n += 1.0;
+            };
+            for &l in &self.experiences[i].links_in {
+                let link = &self.links[l];
+                add(self.experiences[link.from].map_from_experience * link.from_to);
+            }
+            for &l in &self.experiences[i].links_out {
+                let link = &self.links[l];
+                add(self.experiences[link.to].map_from_experience * link.from_to.inverse());
+            }
+            let t = sum / n;
+            let yaw = if sin_sum.hypot(cos_sum) < 1e-12 {
+                own_yaw
+            } else {
+                sin_sum.atan2(cos_sum)
+            };
+            max_move = max_move.max((t - own.translation.vector).norm());
+            max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());
+            self.experiences[i].map_from_experience = level_pose(t, yaw);
+        }
+        (max_move, max_turn)
+    }
+
+    fn push_experience(
+        &mut self,
+        pose: Isometry3<f64>,
+        cell: CellCoord,
+        view: Option<usize>,
+        t_us: u64,
+    ) -> usize {
+        let id = self.experiences.len();
+        self.experiences.push(Experience {
+            map_from_experience: pose,
+            cell,
+            view,
+            t_us,
+            links_out: Vec::new(),
+            links_in: Vec::new(),
+        });
+        if let Some(v) = view {
+            self.by_view.entry(v).or_default().push(id);
+        }
+        id
+    }
+
+    fn push_link(
+        &mut self,
+        from: usize,
+        to: usize,
+        from_to: Isometry3<f64>,
+        loop_closure: bool,
+        t_us: u64,
+    ) -> usize {
+        let id = self.links.len();
+        self.links.push(Link {
+            from,
+            to,
+            from_to,
+            loop_closure,
+            t_us,
+        });
+        self.experiences[from].links_out.push(id);
+        self.experiences[to].links_in.push(id);
+        id
+    }
+}
+
+/// Yaw (rotation about the down axis) of a rotation, radians in (−π, π]; the same for q and −q.
+pub fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// Circular mean of angles (radians): the angle of the sum of their unit vectors. `None` when they cancel.
+pub fn circular_mean(angles: &[f64]) -> Option<f64> {
+    let (s, c) = angles
+        .iter()
+        .fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
+    if s.hypot(c) < 1e-12 {
+        None
+    } else {
+        Some(s.atan2(c))
+    }
+}
+
+/// Mean yaw of orientations given as quaternions (sign-flip invariant).
+pub fn mean_yaw(orientations: &[UnitQuaternion<f64>]) -> Option<f64> {
+    let yaws: Vec<f64> = orientations.iter().map(yaw_of).collect();
+    circular_mean(&yaws)
+}
+
+/// A pose with position `t` and a rotation of `yaw` about the down axis.
+pub fn level_pose(t: Vector3<f64>, yaw: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+    )
+}

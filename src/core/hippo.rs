@@ -1,0 +1,503 @@
+//! The Hippo 3D step: one synchronous, deterministic object fed timestamped inputs.
+//!
+//! Frames: the map frame is NED with its origin at the first odometry sample's position and its axes those of the
+//! attitude sensor (so the published yaw starts equal to the compass yaw); the body frame is FRD. Odometry is
+//! integrated in the `odom` frame (dead reckoning, same origin); the experience map corrects it.
+//!
+//! A step per odometry sample: the view observations buffered since the last step are applied (learning and
+//! injection), then the pose cells run their attractor dynamics and path integration, the centre is decoded, the
+//! experience map is updated and corrected, and the published pose is the current experience's pose composed with
+//! the odometry since that experience.
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::experience_map::{level_pose, yaw_of, ExperienceMap, MapChange};
+use super::params::{Params, ParamsError};
+use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
+use super::view_cells::{TemplateId, ViewActivation, ViewCells};
+
+/// Body motion of one odometry sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum BodyMotion {
+    /// Body-frame (FRD) velocity, metres per second, held over the interval since the previous sample.
+    Velocity(Vector3<f64>),
+    /// Body-frame (FRD) translation since the previous sample, metres.
+    Delta(Vector3<f64>),
+}
+
+/// One odometry sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OdometryInput {
+    /// Data time, µs (strictly increasing).
+    pub t_us: u64,
+    /// The motion since the previous sample.
+    pub motion: BodyMotion,
+    /// Attitude: the rotation from the body frame (FRD) to NED.
+    pub ned_from_body: UnitQuaternion<f64>,
+    /// Depth below the surface from a pressure sensor, metres (down positive), when there is one.
+    pub depth_m: Option<f64>,
+}
+
+/// One view observation: which template the camera saw, and how well it matched.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ViewInput {
+    /// Data time, µs.
+    pub t_us: u64,
+    /// The template (a new id creates a new view cell).
+    pub template: TemplateId,
+    /// Match strength in [0, 1] (1 for the template-id benchmark).
+    pub score: f64,
+}
+
+/// An input the core refuses.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum InputError {
+    /// A field is NaN or infinite.
+    #[error("{0} is not finite")]
+    NonFinite(&'static str),
+    /// A timestamp is not after the previous one.
+    #[error("timestamp {now_us} µs is not after the previous {previous_us} µs")]
+    OutOfOrder {
+        /// The previous accepted timestamp, µs.
+        previous_us: u64,
+        /// The refused timestamp, µs.
+        now_us: u64,
+    },
+    /// A speed above `odometry.max_speed_mps`.
+    #[error("speed {speed_mps:.2} m/s is above the limit {limit_mps:.2} m/s")]
+    AbsurdSpeed {
+        /// The implied speed, metres per second.
+        speed_mps: f64,
+        /// The limit, metres per second.
+        limit_mps: f64,
+    },
+    /// A match score outside [0, 1].
+    #[error("view score {0} is outside [0, 1]")]
+    BadScore(f64),
+}
+
+/// A change of the map reported by a step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum MapEvent {
+    /// A new experience.
+    NewExperience {
+        /// Its id.
+        id: usize,
+        /// Its view cell.
+        view: Option<usize>,
+    },
+    /// A new link between experiences.
+    NewLink {
+        /// Source experience.
+        from: usize,
+        /// Target experience.
+        to: usize,
+    },
+    /// A loop closure: the current experience was linked to an existing one and the map corrected.
+    LoopClosure {
+        /// The experience the vehicle was at.
+        from: usize,
+        /// The existing experience it recognised.
+        to: usize,
+        /// How far the published position jumped, metres.
+        jump_m: f64,
+    },
+    /// A new view cell (template).
+    NewViewCell {
+        /// Its index.
+        cell: usize,
+        /// Its template.
+        template: TemplateId,
+    },
+}
+
+/// The output of one step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepOutput {
+    /// Data time, µs.
+    pub t_us: u64,
+    /// The published pose: map (NED) from body (FRD), the map's position and yaw with the sensor's roll and pitch.
+    pub map_from_body: Isometry3<f64>,
+    /// Dead reckoning: odometry frame from body.
+    pub odom_from_body: Isometry3<f64>,
+    /// One-sigma position uncertainty, metres.
+    pub position_sigma_m: f64,
+    /// One-sigma yaw uncertainty, radians.
+    pub yaw_sigma_rad: f64,
+    /// The current experience.
+    pub experience: usize,
+    /// The decoded pose-cell centre, cells.
+    pub centre: CellCoord,
+    /// The view activations applied in this step.
+    pub views: Vec<ViewActivation>,
+    /// What changed in the map.
+    pub events: Vec<MapEvent>,
+}
+
+/// State carried between odometry samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct OdometryState {
+    t_us: u64,
+    ned_from_body: UnitQuaternion<f64>,
+    depth_m: Option<f64>,
+    /// Dead-reckoned position in the odometry frame (NED), metres.
+    position: Vector3<f64>,
+    /// Odometry pose (position + yaw) when the current experience became current.
+    odom_at_experience: Isometry3<f64>,
+    /// Distance travelled and time since the last loop closure (or the start), metres and µs.
+    distance_since_closure_m: f64,
+    closure_t_us: u64,
+}
+
+/// The Hippo 3D SLAM: pose cells, view cells and the experience map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Hippo3d {
+    params: Params,
+    pose_cells: PoseCells,
+    view_cells: ViewCells,
+    map: Option<ExperienceMap>,
+    odometry: Option<OdometryState>,
+    pending_views: Vec<ViewInput>,
+    /// The view cell the map treats as current (confirmed by `view_confirmations` consecutive observations).
+    active_view: Option<usize>,
+    /// The last observed view cell and how many consecutive observations it has had.
+    view_streak: Option<(usize, usize)>,
+    last_view_t_us: Option<u64>,
+}
+
+/// A saved state that cannot be loaded.
+#[derive(Debug, Error)]
+pub enum StateError {
+    /// Not a valid state file.
+    #[error("state: {0}")]
+    Format(#[from] serde_json::Error),
+    /// Its parameters are invalid.
+    #[error("state: {0}")]
+    Params(#[from] ParamsError),
+}
+
+impl Hippo3d {
+    /// A fresh SLAM with validated parameters.
+    pub fn new(params: Params) -> Result<Self, ParamsError> {
+        params.validate()?;
+        let centre = CellCoord {
+            x: (params.pose_cells.n_x / 2) as f64,
+            y: (params.pose_cells.n_y / 2) as f64,
+            z: (params.pose_cells.n_z / 2) as f64,
+            yaw: 0.0,
+        };
+        Ok(Self {
+            pose_cells: PoseCells::new(&params.pose_cells, centre),
+            view_cells: ViewCells::new(&params.view_cells),
+            map: None,
+            odometry: None,
+            pending_views: Vec::new(),
+            active_view: None,
+            view_streak: None,
+            last_view_t_us: None,
+            params,
+        })
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The pose-cell network.
+    pub fn pose_cells(&self) -> &PoseCells {
+        &self.pose_cells
+    }
+
+    /// The view cells.
+    pub fn view_cells(&self) -> &ViewCells {
+        &self.view_cells
+    }
+
+    /// The experience map (none before the first odometry sample).
+    pub fn experience_map(&self) -> Option<&ExperienceMap> {
+        self.map.as_ref()
+    }
+
+    /// Queues a view observation; it is applied in the next step. Views must come in time order.
+    pub fn add_view(&mut self, view: ViewInput) -> Result<(), InputError> {
+        if !view.score.is_finite() {
+            return Err(InputError::NonFinite("view score"));
+        }
+        if !(0.0..=1.0).contains(&view.score) {
+            return Err(InputError::BadScore(view.score));
+        }
+        if let Some(prev) = self.last_view_t_us {
+            if view.t_us < prev {
+                return Err(InputError::OutOfOrder {
+                    previous_us: prev,
+                    now_us: view.t_us,
+                });
+            }
+        }
+        self.last_view_t_us = Some(view.t_us);
+        self.pending_views.push(view);
+        Ok(())
+    }
+
+    /// One step on an odometry sample.
+    pub fn step(&mut self, input: &OdometryInput) -> Result<StepOutput, InputError> {
+        self.check(input)?;
+        let yaw_now = yaw_of(&input.ned_from_body);
+        let mut events = Vec::new();
+
+        let Some(prev) = self.odometry.clone() else {
+            return Ok(self.start(input, yaw_now));
+        };
+
+        // The motion since the previous sample.
+        let dt_s = (input.t_us - prev.t_us) as f64 * 1e-6;
+        let body_m = match input.motion {
+            BodyMotion::Velocity(v) => {
+                v * dt_s.min(self.params.odometry.max_integration_interval_s)
+            }
+            BodyMotion::Delta(d) => d,
+        };
+        let ned_from_body_mid = prev.ned_from_body.slerp(&input.ned_from_body, 0.5);
+        let step_ned = ned_from_body_mid * body_m;
+        let yaw_mid = yaw_of(&ned_from_body_mid);
+        let (s, c) = yaw_mid.sin_cos();
+        let forward = c * step_ned.x + s * step_ned.y;
+        let right = -s * step_ned.x + c * step_ned.y;
+        let down = match (prev.depth_m, input.depth_m) {
+            (Some(a), Some(b)) => b - a,
+            _ => step_ned.z,
+        };
+        let dyaw = wrapped_delta(yaw_now, yaw_of(&prev.ned_from_body), std::f64::consts::TAU);
+        let position = prev.position + Vector3::new(step_ned.x, step_ned.y, down);
+
+        // Views: learning and injection.
+        let mut views = Vec::with_capacity(self.pending_views.len());
+        for view in std::mem::take(&mut self.pending_views) {
+            let activation =
+                self.view_cells
+                    .observe(view.template, view.score, &mut self.pose_cells);
+            if activation.is_new {
+                events.push(MapEvent::NewViewCell {
+                    cell: activation.cell,
+                    template: view.template,
+                });
+            }
+            let streak = match self.view_streak {
+                Some((cell, n)) if cell == activation.cell => n + 1,
+                _ => 1,
+            };
+            self.view_streak = Some((activation.cell, streak));
+            if streak >= self.params.experience_map.view_confirmations {
+                self.active_view = Some(activation.cell);
+            }
+            views.push(activation);
+        }
+
+        // Pose cells.
+        self.pose_cells.step(&PoseCellMotion {
+            heading_frame_xy_m: [forward, right],
+            down_m: down,
+            dyaw_rad: dyaw,
+            attitude_yaw_rad: yaw_now,
+        });
+        let centre = self.pose_cells.decode();
+
+        // Experience map.
+        let odom_now = level_pose(position, yaw_now);
+        let mut state = OdometryState {
+            t_us: input.t_us,
+            ned_from_body: input.ned_from_body,
+            depth_m: input.depth_m,
+            position,
+            odom_at_experience: prev.odom_at_experience,
+            distance_since_closure_m: prev.distance_since_closure_m
+                + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+            closure_t_us: prev.closure_t_us,
+        };
+        let map = self
+            .map
+            .as_mut()
+            .expect("the map exists once odometry has started");
+        let current_from_body = state.odom_at_experience.inverse() * odom_now;
+        let published_before = map.current_experience().map_from_experience * current_from_body;
+        match map.update(centre, self.active_view, &current_from_body, input.t_us) {
+            MapChange::None => {}
+            MapChange::Created { id, link } => {
+                state.odom_at_experience = odom_now;
+                events.push(MapEvent::NewExperience {
+                    id,
+                    view: self.active_view,
+                });
+                events.push(MapEvent::NewLink {
+                    from: map.links()[link].from,
+                    to: id,
+                });
+            }
+            MapChange::Moved { from, to, new_link } => {
+                // The body is where the pose cells put it relative to the recognised experience.
+                let body_in_experience =
+                    map.body_in_experience(to, centre, yaw_of(&published_before.rotation));
+                state.odom_at_experience = odom_now * body_in_experience.inverse();
+                if new_link.is_some() {
+                    events.push(MapEvent::NewLink { from, to });
+                    let after = map.experiences()[to].map_from_experience * body_in_experience;
+                    events.push(MapEvent::LoopClosure {
+                        from,
+                        to,
+                        jump_m: (after.translation.vector - published_before.translation.vector)
+                            .norm(),
+                    });
+                    state.distance_since_closure_m = 0.0;
+                    state.closure_t_us = input.t_us;
+                }
+            }
+        }
+        map.correct();
+        let output = self.publish(&state, input, events, views, centre);
+        self.odometry = Some(state);
+        Ok(output)
+    }
+
+    /// The first sample: the map origin, the anchor experience and the packet's yaw.
+    fn start(&mut self, input: &OdometryInput, yaw_now: f64) -> StepOutput {
+        let pc = &self.params.pose_cells;
+        let centre = CellCoord {
+            x: (pc.n_x / 2) as f64,
+            y: (pc.n_y / 2) as f64,
+            z: (pc.n_z / 2) as f64,
+            yaw: (yaw_now / std::f64::consts::TAU * pc.n_yaw as f64).rem_euclid(pc.n_yaw as f64),
+        };
+        self.pose_cells.reset(centre);
+        let centre = self.pose_cells.decode();
+        let odom_now = level_pose(Vector3::zeros(), yaw_now);
+        self.map = Some(ExperienceMap::new(
+            &self.params.experience_map,
+            self.pose_cells.dims(),
+            [
+                pc.cell_size_xy_m,
+                pc.cell_size_z_m,
+                std::f64::consts::TAU / pc.n_yaw as f64,
+            ],
+            odom_now,
+            centre,
+            self.active_view,
+            input.t_us,
+        ));
+        let state = OdometryState {
+            t_us: input.t_us,
+            ned_from_body: input.ned_from_body,
+            depth_m: input.depth_m,
+            position: Vector3::zeros(),
+            odom_at_experience: odom_now,
+            distance_since_closure_m: 0.0,
+            closure_t_us: input.t_us,
+        };
+        let output = self.publish(
+            &state,
+            input,
+            vec![MapEvent::NewExperience {
+                id: 0,
+                view: self.active_view,
+            }],
+            Vec::new(),
+            centre,
+        );
+        self.odometry = Some(state);
+        output
+    }
+
+    fn publish(
+        &self,
+        state: &OdometryState,
+        input: &OdometryInput,
+        events: Vec<MapEvent>,
+        views: Vec<ViewActivation>,
+        centre: CellCoord,
+    ) -> StepOutput {
+        let map = self
+            .map
+            .as_ref()
+            .expect("the map exists once odometry has started");
+        let yaw_att = yaw_of(&input.ned_from_body);
+        let odom_now = level_pose(state.position, yaw_att);
+        let level = map.current_experience().map_from_experience
+            * (state.odom_at_experience.inverse() * odom_now);
+        // Replace the attitude's yaw by the map's, keep its roll and pitch.
+        let tilt =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
+        let map_from_body = Isometry3::from_parts(level.translation, level.rotation * tilt);
+        let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
+        let u = &self.params.uncertainty;
+        let elapsed_s = input.t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
+        let position_sigma_m =
+            (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s)
+                .min(u.max_m);
+        let yaw_sigma_rad =
+            (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
+        StepOutput {
+            t_us: input.t_us,
+            map_from_body,
+            odom_from_body,
+            position_sigma_m,
+            yaw_sigma_rad,
+            experience: map.current(),
+            centre,
+            views,
+            events,
+        }
+    }
+
+    fn check(&self, input: &OdometryInput) -> Result<(), InputError> {
+        let v = match input.motion {
+            BodyMotion::Velocity(v) | BodyMotion::Delta(v) => v,
+        };
+        if !v.iter().all(|c| c.is_finite()) {
+            return Err(InputError::NonFinite("body motion"));
+        }
+        let q = input.ned_from_body.quaternion();
+        if !q.coords.iter().all(|c| c.is_finite()) {
+            return Err(InputError::NonFinite("attitude"));
+        }
+        if let Some(d) = input.depth_m {
+            if !d.is_finite() {
+                return Err(InputError::NonFinite("depth"));
+            }
+        }
+        if let Some(prev) = &self.odometry {
+            if input.t_us <= prev.t_us {
+                return Err(InputError::OutOfOrder {
+                    previous_us: prev.t_us,
+                    now_us: input.t_us,
+                });
+            }
+            let dt_s = (input.t_us - prev.t_us) as f64 * 1e-6;
+            let speed = match input.motion {
+                BodyMotion::Velocity(v) => v.norm(),
+                BodyMotion::Delta(d) => d.norm() / dt_s,
+            };
+            let limit = self.params.odometry.max_speed_mps;
+            if speed > limit {
+                return Err(InputError::AbsurdSpeed {
+                    speed_mps: speed,
+                    limit_mps: limit,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The whole state as JSON (a reloaded state continues bit-identically).
+    pub fn save_state(&self) -> Result<String, StateError> {
+        Ok(serde_json::to_string(self)?)
+    }
+
+    /// Loads a state written by [`Hippo3d::save_state`].
+    pub fn load_state(text: &str) -> Result<Self, StateError> {
+        let state: Hippo3d = serde_json::from_str(text)?;
+        state.params.validate()?;
+        Ok(state)
+    }
+}

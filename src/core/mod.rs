@@ -1,0 +1,16 @@
+//! The pure Hippo 3D SLAM: no IO, no clocks, no globals; time is data.
+//!
+//! - [`pose_cells`]: the 4-D continuous attractor network over (x, y, z, yaw).
+//! - [`view_cells`]: local view cells and their Hebbian links to the pose cells.
+//! - [`experience_map`]: the 3-D experience graph and its correction.
+//! - [`hippo`]: the step that ties them together ([`Hippo3d`]).
+//! - [`params`]: every tunable, with units.
+
+pub mod experience_map;
+pub mod hippo;
+pub mod params;
+pub mod pose_cells;
+pub mod view_cells;
+
+pub use hippo::{BodyMotion, Hippo3d, InputError, MapEvent, OdometryInput, StepOutput, ViewInput};
+pub use params::{Params, ParamsError};

@@ -1,0 +1,397 @@
+//! Parameters of the SLAM core.
+//!
+//! Every tunable of the core lives here with its unit; `params/default.toml` holds the same defaults (a test keeps
+//! them equal). Parameter files are parsed strictly: an unknown key is an error naming the key, and
+//! [`Params::validate`] rejects out-of-range values naming the key.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A parameter file or value that cannot be used.
+#[derive(Debug, Error)]
+pub enum ParamsError {
+    /// The TOML did not parse or had an unknown key or a wrong type (the message names the key).
+    #[error("parameter file: {0}")]
+    Parse(String),
+    /// A value is outside its allowed range.
+    #[error("parameter `{key}` = {value}: {reason}")]
+    OutOfRange {
+        /// Dotted key, e.g. `pose_cells.n_x`.
+        key: &'static str,
+        /// The offending value as written.
+        value: String,
+        /// What the allowed range is.
+        reason: &'static str,
+    },
+}
+
+/// All parameters of the core.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// The 4-D pose-cell network.
+    pub pose_cells: PoseCellParams,
+    /// Local view cells and their links to the pose cells.
+    pub view_cells: ViewCellParams,
+    /// The experience map.
+    pub experience_map: ExperienceMapParams,
+    /// The position uncertainty reported with the published pose.
+    pub uncertainty: UncertaintyParams,
+    /// Odometry intake.
+    pub odometry: OdometryParams,
+}
+
+/// Pose-cell network (DESIGN.md §2.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoseCellParams {
+    /// Cells along x (north); ≥ 1.
+    pub n_x: usize,
+    /// Cells along y (east); ≥ 1.
+    pub n_y: usize,
+    /// Cells along z (down); ≥ 1 (1 gives classic RatSLAM).
+    pub n_z: usize,
+    /// Cells around the yaw ring; ≥ 1 (1 = heading taken from the attitude sensor).
+    pub n_yaw: usize,
+    /// Size of one cell in x and y, metres.
+    pub cell_size_xy_m: f64,
+    /// Size of one cell in z, metres.
+    pub cell_size_z_m: f64,
+    /// Width of the excitation kernel, cells (odd).
+    pub excite_taps: usize,
+    /// Standard deviation of the excitation Gaussian, cells (may be fractional).
+    pub excite_sigma_cells: f64,
+    /// Width of the inhibition kernel, cells (odd).
+    pub inhibit_taps: usize,
+    /// Standard deviation of the inhibition Gaussian, cells (may be fractional).
+    pub inhibit_sigma_cells: f64,
+    /// Weight of the (normalised) inhibition kernel subtracted from the excited activity, dimensionless.
+    pub inhibit_weight: f64,
+    /// Global inhibition as a fraction of the current maximum activity, subtracted from every cell before
+    /// clamping at zero; in [0, 1).
+    pub global_inhibition: f64,
+    /// Half width of the decode window around the arg-max, cells.
+    pub decode_half_window_cells: usize,
+}
+
+impl Default for PoseCellParams {
+    fn default() -> Self {
+        Self {
+            n_x: 21,
+            n_y: 21,
+            n_z: 11,
+            n_yaw: 36,
+            cell_size_xy_m: 0.5,
+            cell_size_z_m: 0.25,
+            excite_taps: 7,
+            excite_sigma_cells: 1.0,
+            inhibit_taps: 5,
+            inhibit_sigma_cells: 2.0,
+            inhibit_weight: 0.5,
+            global_inhibition: 0.1,
+            decode_half_window_cells: 3,
+        }
+    }
+}
+
+/// Local view cells and the Hebbian view → pose-cell links (DESIGN.md §2.2, the paper's Eqs. 1–4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewCellParams {
+    /// A new template's links are β = init_energy · p (the activity when it is created, on its strongest cells), so
+    /// Σβ ≤ init_energy, a fraction of the network's activity (which sums to 1); dimensionless.
+    pub init_energy: f64,
+    /// MAX_ENERGY of Eqs. 2–3: Σβ is rescaled to this when it reaches it; fraction of the network's activity.
+    pub max_energy: f64,
+    /// Hebbian rate k of Eq. 1 (Δβ = k·β·p̂, p̂ the activity relative to its maximum), dimensionless.
+    pub hebbian_rate: f64,
+    /// Most link entries stored per template (the strongest are kept); bounds memory per template.
+    pub max_link_entries: usize,
+    /// Cells whose activity is below this fraction of the maximum are not linked when a template is created.
+    pub link_min_activity: f64,
+    /// Templates created among the most recent this many are not injected (a vehicle that just saw a place
+    /// must not be pulled back to it).
+    pub recent_templates_skip: usize,
+    /// Familiarity added to a view cell each time it is active; injection is scaled by (1 − familiarity), floored at 0.
+    pub active_decay: f64,
+    /// Familiarity removed from every view cell per view observation (recovery of a template not seen lately).
+    pub global_decay: f64,
+    /// Matches with a score below this are not injected; in [0, 1].
+    pub min_score: f64,
+}
+
+impl Default for ViewCellParams {
+    fn default() -> Self {
+        Self {
+            init_energy: 0.1,
+            max_energy: 0.3,
+            hebbian_rate: 0.1,
+            max_link_entries: 256,
+            link_min_activity: 0.05,
+            recent_templates_skip: 5,
+            active_decay: 0.2,
+            global_decay: 0.05,
+            min_score: 0.0,
+        }
+    }
+}
+
+/// Experience map (DESIGN.md §2.3, the paper's Eq. 10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperienceMapParams {
+    /// A new experience is created when the decoded pose-cell centre is farther than this from the current
+    /// experience's, cells (4-D distance with wrap; yaw counted in yaw cells).
+    pub create_threshold_cells: f64,
+    /// An experience of the active view cell closer than this (same metric) is re-used (a loop closure when new).
+    pub match_threshold_cells: f64,
+    /// A view cell must be active on this many consecutive view observations before the map takes it as the
+    /// current view (a single wrong match then neither makes an experience nor closes a loop); ≥ 1.
+    pub view_confirmations: usize,
+    /// Correction sweeps at most per step.
+    pub max_sweeps_per_step: usize,
+    /// Correction stops when the largest move of a sweep is below this, metres …
+    pub correction_tolerance_m: f64,
+    /// … and the largest yaw change is below this, radians.
+    pub correction_tolerance_rad: f64,
+}
+
+impl Default for ExperienceMapParams {
+    fn default() -> Self {
+        Self {
+            create_threshold_cells: 2.0,
+            match_threshold_cells: 2.0,
+            view_confirmations: 2,
+            max_sweeps_per_step: 50,
+            correction_tolerance_m: 0.001,
+            correction_tolerance_rad: 0.0001,
+        }
+    }
+}
+
+/// One-sigma position uncertainty of the published pose: base + per metre travelled and per second elapsed since the
+/// last loop closure (or the start).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UncertaintyParams {
+    /// Floor of the position σ, metres.
+    pub base_m: f64,
+    /// Growth of σ per metre travelled, metres per metre.
+    pub per_metre: f64,
+    /// Growth of σ per second, metres per second.
+    pub per_second: f64,
+    /// Cap of σ, metres.
+    pub max_m: f64,
+    /// One-sigma yaw uncertainty floor, radians.
+    pub yaw_base_rad: f64,
+    /// Growth of the yaw σ per second, radians per second.
+    pub yaw_per_second: f64,
+}
+
+impl Default for UncertaintyParams {
+    fn default() -> Self {
+        Self {
+            base_m: 0.2,
+            per_metre: 0.02,
+            per_second: 0.0,
+            max_m: 50.0,
+            yaw_base_rad: 0.02,
+            yaw_per_second: 0.0005,
+        }
+    }
+}
+
+/// Odometry intake.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OdometryParams {
+    /// A velocity sample is integrated over at most this interval (a longer gap is not bridged), seconds.
+    pub max_integration_interval_s: f64,
+    /// Speeds above this are rejected as absurd, metres per second.
+    pub max_speed_mps: f64,
+}
+
+impl Default for OdometryParams {
+    fn default() -> Self {
+        Self {
+            max_integration_interval_s: 1.0,
+            max_speed_mps: 5.0,
+        }
+    }
+}
+
+impl Params {
+    /// Parses a TOML parameter file (missing keys take their defaults) and validates it.
+    pub fn from_toml_str(text: &str) -> Result<Self, ParamsError> {
+        let params: Params = toml::from_str(text).map_err(|e| ParamsError::Parse(e.to_string()))?;
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Checks every value against its range.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        let p = &self.pose_cells;
+        for (key, n) in [
+            ("pose_cells.n_x", p.n_x),
+            ("pose_cells.n_y", p.n_y),
+            ("pose_cells.n_z", p.n_z),
+            ("pose_cells.n_yaw", p.n_yaw),
+        ] {
+            check(
+                key,
+                n as f64,
+                (1..=255).contains(&n),
+                "must be 1 ..= 255 cells",
+            )?;
+        }
+        check(
+            "pose_cells.n_x*n_y*n_z*n_yaw",
+            (p.n_x * p.n_y * p.n_z * p.n_yaw) as f64,
+            p.n_x * p.n_y * p.n_z * p.n_yaw <= 16_000_000,
+            "the network must have at most 16 million cells",
+        )?;
+        positive("pose_cells.cell_size_xy_m", p.cell_size_xy_m)?;
+        positive("pose_cells.cell_size_z_m", p.cell_size_z_m)?;
+        for (key, taps) in [
+            ("pose_cells.excite_taps", p.excite_taps),
+            ("pose_cells.inhibit_taps", p.inhibit_taps),
+        ] {
+            check(
+                key,
+                taps as f64,
+                taps % 2 == 1 && taps <= 31,
+                "must be odd and at most 31",
+            )?;
+        }
+        positive("pose_cells.excite_sigma_cells", p.excite_sigma_cells)?;
+        positive("pose_cells.inhibit_sigma_cells", p.inhibit_sigma_cells)?;
+        let w = p.inhibit_weight;
+        check(
+            "pose_cells.inhibit_weight",
+            w,
+            (0.0..1.0).contains(&w),
+            "must be in [0, 1)",
+        )?;
+        let g = p.global_inhibition;
+        check(
+            "pose_cells.global_inhibition",
+            g,
+            (0.0..1.0).contains(&g),
+            "must be in [0, 1)",
+        )?;
+        let hw = p.decode_half_window_cells;
+        check(
+            "pose_cells.decode_half_window_cells",
+            hw as f64,
+            hw <= 20,
+            "must be at most 20",
+        )?;
+
+        let v = &self.view_cells;
+        positive("view_cells.init_energy", v.init_energy)?;
+        positive("view_cells.max_energy", v.max_energy)?;
+        check(
+            "view_cells.max_energy",
+            v.max_energy,
+            v.max_energy >= v.init_energy,
+            "must be at least view_cells.init_energy",
+        )?;
+        non_negative("view_cells.hebbian_rate", v.hebbian_rate)?;
+        let n = v.max_link_entries;
+        check(
+            "view_cells.max_link_entries",
+            n as f64,
+            (1..=65_536).contains(&n),
+            "must be 1 ..= 65536",
+        )?;
+        let a = v.link_min_activity;
+        check(
+            "view_cells.link_min_activity",
+            a,
+            (0.0..1.0).contains(&a),
+            "must be in [0, 1)",
+        )?;
+        non_negative("view_cells.active_decay", v.active_decay)?;
+        non_negative("view_cells.global_decay", v.global_decay)?;
+        let s = v.min_score;
+        check(
+            "view_cells.min_score",
+            s,
+            (0.0..=1.0).contains(&s),
+            "must be in [0, 1]",
+        )?;
+
+        let e = &self.experience_map;
+        positive(
+            "experience_map.create_threshold_cells",
+            e.create_threshold_cells,
+        )?;
+        positive(
+            "experience_map.match_threshold_cells",
+            e.match_threshold_cells,
+        )?;
+        let c = e.view_confirmations;
+        check(
+            "experience_map.view_confirmations",
+            c as f64,
+            (1..=100).contains(&c),
+            "must be 1 ..= 100",
+        )?;
+        let s = e.max_sweeps_per_step;
+        check(
+            "experience_map.max_sweeps_per_step",
+            s as f64,
+            s <= 10_000,
+            "must be at most 10000",
+        )?;
+        positive(
+            "experience_map.correction_tolerance_m",
+            e.correction_tolerance_m,
+        )?;
+        positive(
+            "experience_map.correction_tolerance_rad",
+            e.correction_tolerance_rad,
+        )?;
+
+        let u = &self.uncertainty;
+        positive("uncertainty.base_m", u.base_m)?;
+        non_negative("uncertainty.per_metre", u.per_metre)?;
+        non_negative("uncertainty.per_second", u.per_second)?;
+        check(
+            "uncertainty.max_m",
+            u.max_m,
+            u.max_m.is_finite() && u.max_m >= u.base_m,
+            "must be ≥ uncertainty.base_m",
+        )?;
+        positive("uncertainty.yaw_base_rad", u.yaw_base_rad)?;
+        non_negative("uncertainty.yaw_per_second", u.yaw_per_second)?;
+
+        let o = &self.odometry;
+        positive(
+            "odometry.max_integration_interval_s",
+            o.max_integration_interval_s,
+        )?;
+        positive("odometry.max_speed_mps", o.max_speed_mps)?;
+        Ok(())
+    }
+}
+
+fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), ParamsError> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(ParamsError::OutOfRange {
+            key,
+            value: value.to_string(),
+            reason,
+        })
+    }
+}
+
+fn positive(key: &'static str, value: f64) -> Result<(), ParamsError> {
+    check(key, value, value > 0.0, "must be a finite number > 0")
+}
+
+fn non_negative(key: &'static str, value: f64) -> Result<(), ParamsError> {
+    check(key, value, value >= 0.0, "must be a finite number ≥ 0")
+}

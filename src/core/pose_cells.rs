@@ -1,0 +1,803 @@
+//! The 4-D pose-cell network: a continuous attractor network over (x, y, z, yaw), wrapping on every axis.
+//!
+//! One [`PoseCells::step`] runs the attractor dynamics — separable Gaussian excitation, subtraction of a wider
+//! Gaussian inhibition, global inhibition relative to the maximum, clamping at zero, normalisation to a sum of one —
+//! and then path integration, which shifts the activity by the odometry of the step (per-yaw-layer x/y shifts, a z
+//! shift and a yaw-ring shift; each an integer roll plus a linear fraction, of any length, conserving mass).
+//!
+//! The activity is dense, but every operation is confined to the *support*: for each axis the set of indices at
+//! which some cell may be non-zero. Outside the product of those sets every cell is exactly zero, so a compact packet
+//! costs a few thousand cells per step whatever the size of the network, and the result is the same as the dense
+//! computation (zero cells contribute nothing to a convolution and are clamped to zero after inhibition).
+
+use serde::{Deserialize, Serialize};
+
+use super::params::PoseCellParams;
+
+/// Number of axes of the network: x, y, z, yaw.
+pub const AXES: usize = 4;
+
+/// A point in pose-cell space, in cells (fractional), each coordinate in [0, n) of its axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CellCoord {
+    /// Along x (north), cells.
+    pub x: f64,
+    /// Along y (east), cells.
+    pub y: f64,
+    /// Along z (down), cells.
+    pub z: f64,
+    /// Around the yaw ring, cells.
+    pub yaw: f64,
+}
+
+impl CellCoord {
+    fn as_array(&self) -> [f64; AXES] {
+        [self.x, self.y, self.z, self.yaw]
+    }
+
+    fn from_array(a: [f64; AXES]) -> Self {
+        Self {
+            x: a[0],
+            y: a[1],
+            z: a[2],
+            yaw: a[3],
+        }
+    }
+}
+
+/// The motion of one step, as the pose cells consume it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PoseCellMotion {
+    /// Horizontal translation in the vehicle's heading frame (roll and pitch removed), metres:
+    /// [forward, right].
+    pub heading_frame_xy_m: [f64; 2],
+    /// Vertical translation (down positive), metres.
+    pub down_m: f64,
+    /// Yaw change, radians.
+    pub dyaw_rad: f64,
+    /// The vehicle's yaw from the attitude sensor, radians; used for the x/y shift when the network has a single
+    /// yaw cell (3-D mode).
+    pub attitude_yaw_rad: f64,
+}
+
+/// Per-axis index sets whose product contains every non-zero cell.
+#[derive(Debug, Clone, PartialEq, Default)]
+struct Support {
+    mask: [Vec<bool>; AXES],
+    list: [Vec<u16>; AXES],
+}
+
+impl Support {
+    fn empty(dims: [usize; AXES]) -> Self {
+        Self {
+            mask: dims.map(|n| vec![false; n]),
+            list: Default::default(),
+        }
+    }
+
+    fn clear(&mut self) {
+        for a in 0..AXES {
+            self.mask[a].iter_mut().for_each(|m| *m = false);
+            self.list[a].clear();
+        }
+    }
+
+    fn insert(&mut self, axis: usize, i: usize) {
+        self.mask[axis][i] = true;
+    }
+
+    /// Rebuilds the sorted lists from the masks.
+    fn finish(&mut self) {
+        for a in 0..AXES {
+            self.list[a].clear();
+            self.list[a].extend(
+                self.mask[a]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &m)| m)
+                    .map(|(i, _)| i as u16),
+            );
+        }
+    }
+
+    fn cells(&self) -> usize {
+        self.list.iter().map(Vec::len).product()
+    }
+}
+
+/// A normalised 1-D Gaussian kernel with wrapped index tables per axis.
+#[derive(Debug, Clone, PartialEq)]
+struct Kernel {
+    weights: Vec<f32>,
+    /// Per axis: for output index o, the source indices `o + t − r` (wrapped), `taps` entries per output.
+    taps_table: [Vec<u16>; AXES],
+}
+
+impl Kernel {
+    fn gaussian(taps: usize, sigma: f64, dims: [usize; AXES]) -> Self {
+        let r = (taps / 2) as i64;
+        let raw: Vec<f64> = (-r..=r)
+            .map(|j| (-(j as f64).powi(2) / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let total: f64 = raw.iter().sum();
+        let weights = raw.iter().map(|w| (w / total) as f32).collect();
+        let taps_table = dims.map(|n| {
+            let mut t = Vec::with_capacity(n * taps);
+            for o in 0..n as i64 {
+                for j in -r..=r {
+                    t.push((o + j).rem_euclid(n as i64) as u16);
+                }
+            }
+            t
+        });
+        Self {
+            weights,
+            taps_table,
+        }
+    }
+
+    fn radius(&self) -> usize {
+        self.weights.len() / 2
+    }
+}
+
+/// The pose-cell network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(into = "PoseCellsState", try_from = "PoseCellsState")]
+pub struct PoseCells {
+    params: PoseCellParams,
+    dims: [usize; AXES],
+    strides: [usize; AXES],
+    activity: Vec<f32>,
+    support: Support,
+    // Working buffers; each is zero outside the product of its support.
+    buf_a: Vec<f32>,
+    support_a: Support,
+    buf_b: Vec<f32>,
+    support_b: Support,
+    excite: Kernel,
+    inhibit: Kernel,
+    line_bases: Vec<usize>,
+    /// Sub-cell phases (cells, in [−½, ½)) carried by path integration: x/y per yaw layer, z, yaw.
+    phase_xy: Vec<[f64; 2]>,
+    phase_z: f64,
+    phase_yaw: f64,
+}
+
+impl PoseCells {
+    /// A network with the whole activity in the cell nearest to `centre`.
+    pub fn new(params: &PoseCellParams, centre: CellCoord) -> Self {
+        let dims = [params.n_x, params.n_y, params.n_z, params.n_yaw];
+        let strides = [1, dims[0], dims[0] * dims[1], dims[0] * dims[1] * dims[2]];
+        let total = dims.iter().product();
+        let mut cells = Self {
+            params: params.clone(),
+            dims,
+            strides,
+            activity: vec![0.0; total],
+            support: Support::empty(dims),
+            buf_a: vec![0.0; total],
+            support_a: Support::empty(dims),
+            buf_b: vec![0.0; total],
+            support_b: Support::empty(dims),
+            excite: Kernel::gaussian(params.excite_taps, params.excite_sigma_cells, dims),
+            inhibit: Kernel::gaussian(params.inhibit_taps, params.inhibit_sigma_cells, dims),
+            line_bases: Vec::new(),
+            phase_xy: vec![[0.0; 2]; dims[3]],
+            phase_z: 0.0,
+            phase_yaw: 0.0,
+        };
+        cells.reset(centre);
+        cells
+    }
+
+    /// Puts the whole activity in the cell nearest to `centre`.
+    pub fn reset(&mut self, centre: CellCoord) {
+        clear_region(&mut self.activity, &self.support, self.strides);
+        self.support.clear();
+        let c = centre
+            .as_array()
+            .map(|v| if v.is_finite() { v } else { 0.0 });
+        let frac = c.map(|v| v - v.round());
+        self.phase_xy
+            .iter_mut()
+            .for_each(|p| *p = [frac[0], frac[1]]);
+        self.phase_z = frac[2];
+        self.phase_yaw = frac[3];
+        let mut index = 0;
+        for a in 0..AXES {
+            let i = (c[a].round() as i64).rem_euclid(self.dims[a] as i64) as usize;
+            self.support.insert(a, i);
+            index += i * self.strides[a];
+        }
+        self.support.finish();
+        self.activity[index] = 1.0;
+    }
+
+    /// The network's size: [n_x, n_y, n_z, n_yaw].
+    pub fn dims(&self) -> [usize; AXES] {
+        self.dims
+    }
+
+    /// The parameters the network was built with.
+    pub fn params(&self) -> &PoseCellParams {
+        &self.params
+    }
+
+    /// The dense activity, x fastest, then y, z, yaw.
+    pub fn activity(&self) -> &[f32] {
+        &self.activity
+    }
+
+    /// Flat index of a cell.
+    pub fn index(&self, x: usize, y: usize, z: usize, yaw: usize) -> usize {
+        x * self.strides[0] + y * self.strides[1] + z * self.strides[2] + yaw * self.strides[3]
+    }
+
+    /// Cell coordinates of a flat index.
+    pub fn coords(&self, index: usize) -> [usize; AXES] {
+        let mut rest = index;
+        let mut c = [0; AXES];
+        for a in (0..AXES).rev() {
+            c[a] = rest / self.strides[a];
+            rest %= self.strides[a];
+        }
+        c
+    }
+
+    /// Number of cells in the current support (the cells a step works on).
+    pub fn support_cells(&self) -> usize {
+        self.support.cells()
+    }
+
+    /// Sum of the activity (1 after every step, up to rounding).
+    pub fn total_activity(&self) -> f64 {
+        let mut sum = 0.0;
+        self.for_each_support_cell(|_, v| sum += v as f64);
+        sum
+    }
+
+    /// The largest activity and its flat index (the lowest index among equals).
+    pub fn max_cell(&self) -> (usize, f32) {
+        let mut best = (0, f32::MIN);
+        self.for_each_support_cell(|i, v| {
+            if v > best.1 || (v == best.1 && i < best.0) {
+                best = (i, v);
+            }
+        });
+        best
+    }
+
+    /// Adds `scale · w` to each listed cell (view injection, the paper's Eq. 4). Entries with an index outside the
+    /// network are ignored.
+    pub fn inject(&mut self, entries: &[(u32, f32)], scale: f32) {
+        if !(scale.is_finite() && scale > 0.0) {
+            return;
+        }
+        let total = self.activity.len();
+        for &(i, w) in entries {
+            let i = i as usize;
+            if i >= total || !(w.is_finite() && w > 0.0) {
+                continue;
+            }
+            self.activity[i] += scale * w;
+            let c = self.coords(i);
+            for (a, &ci) in c.iter().enumerate() {
+                self.support.insert(a, ci);
+            }
+        }
+        self.support.finish();
+    }
+
+    /// One step: attractor dynamics, then path integration by `motion`.
+    pub fn step(&mut self, motion: &PoseCellMotion) {
+        self.attractor_dynamics();
+        self.path_integrate(motion);
+    }
+
+    /// Excitation, inhibition, global inhibition, clamping and normalisation.
+    pub fn attractor_dynamics(&mut self) {
+        let dims = self.dims;
+        let strides = self.strides;
+        let re = self.excite.radius();
+
+        // Excitation: four wrapped 1-D convolutions, each widening the support along its axis.
+        // activity → a (x) → b (y) → a (z) → b (yaw).
+        let mut next = self.support.clone();
+        let passes: [(bool, usize); AXES] = [(true, 0), (false, 1), (true, 2), (false, 3)];
+        for (to_a, axis) in passes {
+            let out_axis = dilate(&next.mask[axis], re);
+            let mut out_support = next.clone();
+            out_support.mask[axis] = out_axis;
+            out_support.finish();
+            let (src, src_support_for_lines, dst, dst_support) = if axis == 0 {
+                (&self.activity, &next, &mut self.buf_a, &mut self.support_a)
+            } else if to_a {
+                (&self.buf_b, &next, &mut self.buf_a, &mut self.support_a)
+            } else {
+                (&self.buf_a, &next, &mut self.buf_b, &mut self.support_b)
+            };
+            clear_region(dst, dst_support, strides);
+            convolve_axis(
+                src,
+                dst,
+                dims,
+                strides,
+                axis,
+                &self.excite,
+                src_support_for_lines,
+                &out_support.list[axis],
+                &mut self.line_bases,
+            );
+            *dst_support = out_support.clone();
+            next = out_support;
+        }
+        // Excited activity e is in buf_b over `next`.
+
+        // Inhibition: the same separable blur with the wider kernel, needed only where e may be non-zero.
+        // b (e) → a (x) → activity (y) → a (z) → activity (yaw).
+        let e_support = next;
+        clear_region(&mut self.buf_a, &self.support_a, strides);
+        convolve_axis(
+            &self.buf_b,
+            &mut self.buf_a,
+            dims,
+            strides,
+            0,
+            &self.inhibit,
+            &e_support,
+            &e_support.list[0],
+            &mut self.line_bases,
+        );
+        self.support_a = e_support.clone();
+        clear_region(&mut self.activity, &self.support, strides);
+        convolve_axis(
+            &self.buf_a,
+            &mut self.activity,
+            dims,
+            strides,
+            1,
+            &self.inhibit,
+            &e_support,
+            &e_support.list[1],
+            &mut self.line_bases,
+        );
+        self.support = e_support.clone();
+        clear_region(&mut self.buf_a, &self.support_a, strides);
+        convolve_axis(
+            &self.activity,
+            &mut self.buf_a,
+            dims,
+            strides,
+            2,
+            &self.inhibit,
+            &e_support,
+            &e_support.list[2],
+            &mut self.line_bases,
+        );
+        clear_region(&mut self.activity, &self.support, strides);
+        convolve_axis(
+            &self.buf_a,
+            &mut self.activity,
+            dims,
+            strides,
+            3,
+            &self.inhibit,
+            &e_support,
+            &e_support.list[3],
+            &mut self.line_bases,
+        );
+
+        // v = e − w·I; global inhibition relative to max(v); clamp at 0; normalise.
+        let w = self.params.inhibit_weight as f32;
+        let mut v_max = f32::MIN;
+        for_each_cell(&e_support, strides, |i| {
+            let v = self.buf_b[i] - w * self.activity[i];
+            self.activity[i] = v;
+            v_max = v_max.max(v);
+        });
+        let g = self.params.global_inhibition as f32 * v_max.max(0.0);
+        let mut sum = 0.0f64;
+        for_each_cell(&e_support, strides, |i| {
+            let v = (self.activity[i] - g).max(0.0);
+            self.activity[i] = v;
+            sum += v as f64;
+        });
+        let mut support = Support::empty(dims);
+        if sum > 0.0 && sum.is_finite() {
+            let inv = (1.0 / sum) as f32;
+            let activity = &mut self.activity;
+            for_each_cell(&e_support, strides, |i| {
+                let v = activity[i] * inv;
+                activity[i] = v;
+                if v > 0.0 {
+                    let mut rest = i;
+                    for a in (0..AXES).rev() {
+                        support.mask[a][rest / strides[a]] = true;
+                        rest %= strides[a];
+                    }
+                }
+            });
+            // Every cell of e_support outside the new (smaller) product was clamped to zero.
+            support.finish();
+            self.support = support;
+        } else {
+            // Cannot happen for finite input (max(v) > 0 whenever any cell is positive); recover to a single cell
+            // rather than carry a non-finite or empty network.
+            let centre = CellCoord::from_array(self.dims.map(|n| (n / 2) as f64));
+            clear_region(&mut self.activity, &e_support, strides);
+            self.support = Support::empty(dims);
+            self.reset(centre);
+        }
+    }
+
+    /// Shifts the activity by the odometry of one step.
+    ///
+    /// Each axis's shift is split into an integer roll of the activity and a sub-cell phase carried by the network
+    /// (per yaw layer for x and y, one for z and one for yaw), rolled in whenever it passes half a cell. Integer
+    /// rolls commute exactly with the attractor dynamics, so the packet tracks the odometry without the drag that a
+    /// linear-interpolation fraction suffers when the attractor clamps the thin tail it creates (about 12 % lag at
+    /// 0.08 cell per step with the default kernels). The decoded centre adds the phases back, so shifts of any
+    /// length, including fractions of a cell per step, move the decoded centre exactly.
+    pub fn path_integrate(&mut self, motion: &PoseCellMotion) {
+        let finite = motion.heading_frame_xy_m.iter().all(|v| v.is_finite())
+            && motion.down_m.is_finite()
+            && motion.dyaw_rad.is_finite()
+            && motion.attitude_yaw_rad.is_finite();
+        if !finite {
+            return;
+        }
+        let dims = self.dims;
+        let [fwd, right] = motion.heading_frame_xy_m;
+        let yaw_cell_rad = std::f64::consts::TAU / dims[3] as f64;
+        let cell_xy = self.params.cell_size_xy_m;
+
+        // x/y: each yaw layer moves along its own heading. The attractor blends neighbouring layers, so the packet as
+        // a whole moves by the activity-weighted mean of the layers' shifts, which is shorter than the odometry by
+        // Σ m_k cos(ψ_k − ψ̄) (m_k the layer's share of the activity, ψ̄ their circular mean); the shifts are
+        // lengthened by that factor so the packet travels exactly the odometry's distance.
+        let scale = if dims[3] == 1 {
+            1.0
+        } else {
+            1.0 / self.heading_spread_factor(yaw_cell_rad)
+        };
+        let (fwd, right) = (fwd * scale, right * scale);
+        let mut rolls_xy = vec![(0i64, 0i64); dims[3]];
+        for (k, phase) in self.phase_xy.iter_mut().enumerate() {
+            let heading = if dims[3] == 1 {
+                motion.attitude_yaw_rad
+            } else {
+                (k as f64 + self.phase_yaw) * yaw_cell_rad
+            };
+            let (s, c) = heading.sin_cos();
+            phase[0] += (c * fwd - s * right) / cell_xy;
+            phase[1] += (s * fwd + c * right) / cell_xy;
+            rolls_xy[k] = (take_roll(&mut phase[0]), take_roll(&mut phase[1]));
+        }
+        self.phase_z += motion.down_m / self.params.cell_size_z_m;
+        let roll_z = take_roll(&mut self.phase_z);
+        self.phase_yaw += motion.dyaw_rad / yaw_cell_rad;
+        let roll_yaw = take_roll(&mut self.phase_yaw);
+        if roll_yaw != 0 {
+            // The x/y phases travel with their layers.
+            self.phase_xy.rotate_right(wrap(roll_yaw, dims[3]));
+        }
+        let moves = rolls_xy.iter().any(|&r| r != (0, 0)) || roll_z != 0 || roll_yaw != 0;
+        if !moves {
+            return;
+        }
+
+        // Apply every roll in one copy into buf_a, then swap the buffers.
+        let strides = self.strides;
+        clear_region(&mut self.buf_a, &self.support_a, strides);
+        let mut out = Support::empty(dims);
+        for &k in &self.support.list[3] {
+            let (rx, ry) = rolls_xy[k as usize];
+            let ok = wrap(k as i64 + roll_yaw, dims[3]);
+            out.mask[3][ok] = true;
+            for &zi in &self.support.list[2] {
+                let oz = wrap(zi as i64 + roll_z, dims[2]);
+                out.mask[2][oz] = true;
+                let src_plane = zi as usize * strides[2] + k as usize * strides[3];
+                let dst_plane = oz * strides[2] + ok * strides[3];
+                for &yi in &self.support.list[1] {
+                    let oy = wrap(yi as i64 + ry, dims[1]);
+                    out.mask[1][oy] = true;
+                    for &xi in &self.support.list[0] {
+                        let ox = wrap(xi as i64 + rx, dims[0]);
+                        out.mask[0][ox] = true;
+                        self.buf_a[dst_plane + oy * strides[1] + ox] =
+                            self.activity[src_plane + yi as usize * strides[1] + xi as usize];
+                    }
+                }
+            }
+        }
+        out.finish();
+        std::mem::swap(&mut self.activity, &mut self.buf_a);
+        // buf_a now holds the old activity over the old support: that is the region to clear before its next use.
+        self.support_a = std::mem::replace(&mut self.support, out);
+    }
+
+    /// Σ m_k cos(ψ_k − ψ̄) over the yaw layers (m_k the layer's share of the activity), in [½, 1].
+    fn heading_spread_factor(&self, yaw_cell_rad: f64) -> f64 {
+        let strides = self.strides;
+        let mut mass = Vec::with_capacity(self.support.list[3].len());
+        for &k in &self.support.list[3] {
+            let mut m = 0.0f64;
+            for &z in &self.support.list[2] {
+                let plane = k as usize * strides[3] + z as usize * strides[2];
+                for &y in &self.support.list[1] {
+                    let row = plane + y as usize * strides[1];
+                    for &x in &self.support.list[0] {
+                        m += self.activity[row + x as usize] as f64;
+                    }
+                }
+            }
+            mass.push(((k as f64 + self.phase_yaw) * yaw_cell_rad, m));
+        }
+        let (s, c, total) = mass.iter().fold((0.0, 0.0, 0.0), |(s, c, t), &(psi, m)| {
+            (s + m * psi.sin(), c + m * psi.cos(), t + m)
+        });
+        if total <= 0.0 {
+            return 1.0;
+        }
+        // Σ m cos(ψ − ψ̄) = |Σ m e^{iψ}|.
+        (s.hypot(c) / total).clamp(0.5, 1.0)
+    }
+
+    /// The sub-cell phases carried by path integration, cells in [−½, ½): per yaw layer [x, y], then z, then yaw.
+    pub fn phases(&self) -> (&[[f64; 2]], f64, f64) {
+        (&self.phase_xy, self.phase_z, self.phase_yaw)
+    }
+
+    /// The packet centre: the arg-max, then per-axis circular means of the activity in a wrapped window of
+    /// ±`decode_half_window_cells` around it, each cell at its lattice position plus the carried sub-cell phase;
+    /// sub-cell precision.
+    pub fn decode(&self) -> CellCoord {
+        let (imax, _) = self.max_cell();
+        let peak = self.coords(imax);
+        let hw = self.params.decode_half_window_cells;
+        let windows: [Vec<usize>; AXES] =
+            std::array::from_fn(|a| window(peak[a], hw, self.dims[a]));
+        let tau = std::f64::consts::TAU;
+        let mut sums = [[0.0f64; 2]; AXES];
+        for &k in &windows[3] {
+            let [px, py] = self.phase_xy[k];
+            for &zi in &windows[2] {
+                for &yi in &windows[1] {
+                    for &xi in &windows[0] {
+                        let v = self.activity[self.index(xi, yi, zi, k)] as f64;
+                        if v == 0.0 {
+                            continue;
+                        }
+                        let pos = [
+                            xi as f64 + px,
+                            yi as f64 + py,
+                            zi as f64 + self.phase_z,
+                            k as f64 + self.phase_yaw,
+                        ];
+                        for a in 0..AXES {
+                            let (s, c) = (tau * pos[a] / self.dims[a] as f64).sin_cos();
+                            sums[a][0] += v * s;
+                            sums[a][1] += v * c;
+                        }
+                    }
+                }
+            }
+        }
+        CellCoord::from_array(std::array::from_fn(|a| {
+            if self.dims[a] == 1 {
+                return 0.0; // a single cell holds no coordinate
+            }
+            let n = self.dims[a] as f64;
+            let angle = sums[a][0].atan2(sums[a][1]);
+            (angle / tau * n).rem_euclid(n)
+        }))
+    }
+
+    /// Wrapped 4-D distance between two points of the network, cells.
+    pub fn distance(&self, a: CellCoord, b: CellCoord) -> f64 {
+        let (a, b) = (a.as_array(), b.as_array());
+        (0..AXES)
+            .map(|i| wrapped_delta(a[i], b[i], self.dims[i] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// The active cells, strongest first, as (flat index, activity / max) — at most `max_entries`, each at least
+    /// `min_fraction` of the maximum. Ties keep the lower index first.
+    pub fn strongest_cells(&self, min_fraction: f64, max_entries: usize) -> Vec<(u32, f32)> {
+        let (_, vmax) = self.max_cell();
+        if vmax <= 0.0 {
+            return Vec::new();
+        }
+        let floor = (min_fraction as f32) * vmax;
+        let mut cells = Vec::new();
+        self.for_each_support_cell(|i, v| {
+            if v > 0.0 && v >= floor {
+                cells.push((i as u32, v / vmax));
+            }
+        });
+        cells.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        cells.truncate(max_entries);
+        cells
+    }
+
+    fn for_each_support_cell(&self, mut f: impl FnMut(usize, f32)) {
+        for_each_cell(&self.support, self.strides, |i| f(i, self.activity[i]));
+    }
+}
+
+/// Wrapped difference a − b on a ring of length n, in (−n/2, n/2].
+pub fn wrapped_delta(a: f64, b: f64, n: f64) -> f64 {
+    let d = (a - b).rem_euclid(n);
+    if d > n / 2.0 {
+        d - n
+    } else {
+        d
+    }
+}
+
+/// Takes the whole cells out of a phase, leaving it in [−½, ½); returns them.
+fn take_roll(phase: &mut f64) -> i64 {
+    let roll = (*phase + 0.5).floor();
+    *phase -= roll;
+    roll as i64
+}
+
+fn wrap(i: i64, n: usize) -> usize {
+    i.rem_euclid(n as i64) as usize
+}
+
+/// The indices of a ±hw window around `centre` on a ring of n, each once.
+fn window(centre: usize, hw: usize, n: usize) -> Vec<usize> {
+    if 2 * hw + 1 >= n {
+        return (0..n).collect();
+    }
+    (0..=2 * hw)
+        .map(|o| wrap(centre as i64 + o as i64 - hw as i64, n))
+        .collect()
+}
+
+fn dilate(mask: &[bool], r: usize) -> Vec<bool> {
+    let n = mask.len();
+    let mut out = vec![false; n];
+    if 2 * r + 1 >= n {
+        if mask.iter().any(|&m| m) {
+            out.iter_mut().for_each(|o| *o = true);
+        }
+        return out;
+    }
+    for (i, _) in mask.iter().enumerate().filter(|(_, &m)| m) {
+        for o in 0..=2 * r {
+            out[wrap(i as i64 + o as i64 - r as i64, n)] = true;
+        }
+    }
+    out
+}
+
+fn for_each_cell(support: &Support, strides: [usize; AXES], mut f: impl FnMut(usize)) {
+    for &k in &support.list[3] {
+        for &z in &support.list[2] {
+            let plane = k as usize * strides[3] + z as usize * strides[2];
+            for &y in &support.list[1] {
+                let row = plane + y as usize * strides[1];
+                for &x in &support.list[0] {
+                    f(row + x as usize);
+                }
+            }
+        }
+    }
+}
+
+fn clear_region(buf: &mut [f32], support: &Support, strides: [usize; AXES]) {
+    for_each_cell(support, strides, |i| buf[i] = 0.0);
+}
+
+/// dst[o along axis] = Σ_t k[t] · src[o + t − r along axis], for every line whose other coordinates are in
+/// `lines`' support and every output index in `outputs`. Cells of `src` outside its support must be zero.
+#[allow(clippy::too_many_arguments)]
+fn convolve_axis(
+    src: &[f32],
+    dst: &mut [f32],
+    dims: [usize; AXES],
+    strides: [usize; AXES],
+    axis: usize,
+    kernel: &Kernel,
+    lines: &Support,
+    outputs: &[u16],
+    bases: &mut Vec<usize>,
+) {
+    bases.clear();
+    let others: Vec<usize> = (0..AXES).filter(|&a| a != axis).collect();
+    for &i2 in &lines.list[others[2]] {
+        for &i1 in &lines.list[others[1]] {
+            for &i0 in &lines.list[others[0]] {
+                bases.push(
+                    i0 as usize * strides[others[0]]
+                        + i1 as usize * strides[others[1]]
+                        + i2 as usize * strides[others[2]],
+                );
+            }
+        }
+    }
+    let taps = kernel.weights.len();
+    let table = &kernel.taps_table[axis];
+    let stride = strides[axis];
+    debug_assert_eq!(table.len(), dims[axis] * taps);
+    for &base in bases.iter() {
+        for &o in outputs {
+            let row = &table[o as usize * taps..(o as usize + 1) * taps];
+            let mut acc = 0.0f32;
+            for (w, &s) in kernel.weights.iter().zip(row) {
+                acc += w * src[base + s as usize * stride];
+            }
+            dst[base + o as usize * stride] = acc;
+        }
+    }
+}
+
+/// The serialised form: parameters and the non-zero cells (working buffers are rebuilt).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PoseCellsState {
+    params: PoseCellParams,
+    cells: Vec<(u32, f32)>,
+    phase_xy: Vec<[f64; 2]>,
+    phase_z: f64,
+    phase_yaw: f64,
+}
+
+impl From<PoseCells> for PoseCellsState {
+    fn from(p: PoseCells) -> Self {
+        let mut cells = Vec::new();
+        p.for_each_support_cell(|i, v| {
+            if v != 0.0 {
+                cells.push((i as u32, v));
+            }
+        });
+        cells.sort_by_key(|c| c.0);
+        Self {
+            params: p.params,
+            cells,
+            phase_xy: p.phase_xy,
+            phase_z: p.phase_z,
+            phase_yaw: p.phase_yaw,
+        }
+    }
+}
+
+impl TryFrom<PoseCellsState> for PoseCells {
+    type Error = String;
+
+    fn try_from(s: PoseCellsState) -> Result<Self, String> {
+        let mut p = PoseCells::new(&s.params, CellCoord::from_array([0.0; AXES]));
+        clear_region(&mut p.activity, &p.support, p.strides);
+        p.support.clear();
+        for &(i, v) in &s.cells {
+            let i = i as usize;
+            if i >= p.activity.len() || !v.is_finite() || v < 0.0 {
+                return Err(format!("pose cell {i} = {v} is out of range"));
+            }
+            p.activity[i] = v;
+            let c = p.coords(i);
+            for (a, &ci) in c.iter().enumerate() {
+                p.support.insert(a, ci);
+            }
+        }
+        p.support.finish();
+        let phases_ok = s
+            .phase_xy
+            .iter()
+            .flatten()
+            .chain([&s.phase_z, &s.phase_yaw])
+            .all(|v| v.is_finite());
+        if s.phase_xy.len() != p.dims[3] || !phases_ok {
+            return Err("pose-cell phases do not fit the network".to_string());
+        }
+        p.phase_xy = s.phase_xy;
+        p.phase_z = s.phase_z;
+        p.phase_yaw = s.phase_yaw;
+        Ok(p)
+    }
+}

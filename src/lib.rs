@@ -1,0 +1,10 @@
+//! hippo3d: GPS-free navigation for underwater vehicles — Hippo 3D (RatSLAM extended to 3-D) on a MAVLink
+//! companion computer.
+//!
+//! - [`core`]: the pure, deterministic SLAM (pose cells, view cells, experience map).
+//! - [`app`]: the commands' wiring (benchmarks; later `run` and `replay`).
+//! - [`config`]: loading parameter files.
+
+pub mod app;
+pub mod config;
+pub mod core;

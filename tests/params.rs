@@ -1,0 +1,84 @@
+//! The parameter files: defaults in code equal `params/default.toml`; bad files get errors naming the key.
+
+use hippo3d::app::case_study_one;
+use hippo3d::core::{Params, ParamsError};
+
+fn repo_file(name: &str) -> String {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn default_toml_equals_the_defaults_in_code() {
+    let from_file =
+        Params::from_toml_str(&repo_file("params/default.toml")).expect("default.toml parses");
+    assert_eq!(from_file, Params::default());
+    // Every key of the defaults is written in the file (not merely defaulted).
+    let file: toml::Value = toml::from_str(&repo_file("params/default.toml")).unwrap();
+    let code = toml::Value::try_from(Params::default()).unwrap();
+    assert_eq!(
+        file, code,
+        "params/default.toml must list every key with its default"
+    );
+}
+
+#[test]
+fn case_study_one_toml_parses() {
+    let config: case_study_one::Config =
+        toml::from_str(&repo_file("params/case-study-one.toml")).unwrap();
+    config.slam.validate().unwrap();
+    let file: toml::Value = toml::from_str(&repo_file("params/case-study-one.toml")).unwrap();
+    let scenario = toml::Value::try_from(case_study_one::Scenario::default()).unwrap();
+    assert_eq!(
+        file["scenario"], scenario,
+        "the scenario defaults in code equal the shipped file"
+    );
+}
+
+#[test]
+fn unknown_key_is_an_error_naming_it() {
+    let err = Params::from_toml_str("[pose_cells]\nn_xx = 3\n").unwrap_err();
+    assert!(matches!(err, ParamsError::Parse(_)));
+    assert!(err.to_string().contains("n_xx"), "{err}");
+    let err = Params::from_toml_str("[posecells]\n").unwrap_err();
+    assert!(err.to_string().contains("posecells"), "{err}");
+}
+
+#[test]
+fn out_of_range_values_are_errors_naming_the_key() {
+    for (text, key) in [
+        ("[pose_cells]\nn_x = 0\n", "pose_cells.n_x"),
+        ("[pose_cells]\nexcite_taps = 4\n", "pose_cells.excite_taps"),
+        (
+            "[pose_cells]\ncell_size_xy_m = -1.0\n",
+            "pose_cells.cell_size_xy_m",
+        ),
+        (
+            "[pose_cells]\nglobal_inhibition = 1.5\n",
+            "pose_cells.global_inhibition",
+        ),
+        ("[view_cells]\nmax_energy = 0.01\n", "view_cells.max_energy"),
+        (
+            "[experience_map]\nview_confirmations = 0\n",
+            "experience_map.view_confirmations",
+        ),
+        ("[uncertainty]\nbase_m = nan\n", "uncertainty.base_m"),
+        (
+            "[odometry]\nmax_speed_mps = inf\n",
+            "odometry.max_speed_mps",
+        ),
+    ] {
+        let err = Params::from_toml_str(text).unwrap_err();
+        assert!(
+            matches!(err, ParamsError::OutOfRange { .. }),
+            "{text}: {err}"
+        );
+        assert!(err.to_string().contains(key), "{text}: {err}");
+    }
+}
+
+#[test]
+fn a_wrong_type_is_an_error_naming_the_key() {
+    let err = Params::from_toml_str("[pose_cells]\nn_x = \"many\"\n").unwrap_err();
+    assert!(err.to_string().contains("n_x"), "{err}");
+}
