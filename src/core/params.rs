@@ -123,8 +123,8 @@ pub struct ViewCellParams {
 impl Default for ViewCellParams {
     fn default() -> Self {
         Self {
-            init_energy: 0.1,
-            max_energy: 0.3,
+            init_energy: 0.2,
+            max_energy: 0.4,
             hebbian_rate: 0.1,
             max_link_entries: 256,
             link_min_activity: 0.05,
@@ -160,7 +160,7 @@ impl Default for ExperienceMapParams {
     fn default() -> Self {
         Self {
             create_threshold_cells: 2.0,
-            match_threshold_cells: 2.0,
+            match_threshold_cells: 3.0,
             view_confirmations: 2,
             max_sweeps_per_step: 50,
             correction_tolerance_m: 0.001,

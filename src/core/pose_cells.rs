@@ -105,34 +105,21 @@ impl Support {
     }
 }
 
-/// A normalised 1-D Gaussian kernel with wrapped index tables per axis.
+/// A normalised 1-D Gaussian kernel.
 #[derive(Debug, Clone, PartialEq)]
 struct Kernel {
     weights: Vec<f32>,
-    /// Per axis: for output index o, the source indices `o + t − r` (wrapped), `taps` entries per output.
-    taps_table: [Vec<u16>; AXES],
 }
 
 impl Kernel {
-    fn gaussian(taps: usize, sigma: f64, dims: [usize; AXES]) -> Self {
+    fn gaussian(taps: usize, sigma: f64) -> Self {
         let r = (taps / 2) as i64;
         let raw: Vec<f64> = (-r..=r)
             .map(|j| (-(j as f64).powi(2) / (2.0 * sigma * sigma)).exp())
             .collect();
         let total: f64 = raw.iter().sum();
-        let weights = raw.iter().map(|w| (w / total) as f32).collect();
-        let taps_table = dims.map(|n| {
-            let mut t = Vec::with_capacity(n * taps);
-            for o in 0..n as i64 {
-                for j in -r..=r {
-                    t.push((o + j).rem_euclid(n as i64) as u16);
-                }
-            }
-            t
-        });
         Self {
-            weights,
-            taps_table,
+            weights: raw.iter().map(|w| (w / total) as f32).collect(),
         }
     }
 
@@ -142,7 +129,7 @@ impl Kernel {
 }
 
 /// The pose-cell network.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Serialize, Deserialize)]
 #[serde(into = "PoseCellsState", try_from = "PoseCellsState")]
 pub struct PoseCells {
     params: PoseCellParams,
@@ -150,14 +137,15 @@ pub struct PoseCells {
     strides: [usize; AXES],
     activity: Vec<f32>,
     support: Support,
-    // Working buffers; each is zero outside the product of its support.
+    // Path integration's working buffer; zero outside the product of its support.
     buf_a: Vec<f32>,
     support_a: Support,
-    buf_b: Vec<f32>,
-    support_b: Support,
+    // The attractor dynamics' working boxes.
+    box_a: Vec<f32>,
+    box_b: Vec<f32>,
+    box_c: Vec<f32>,
     excite: Kernel,
     inhibit: Kernel,
-    line_bases: Vec<usize>,
     /// Sub-cell phases (cells, in [−½, ½)) carried by path integration: x/y per yaw layer, z, yaw.
     phase_xy: Vec<[f64; 2]>,
     phase_z: f64,
@@ -178,11 +166,11 @@ impl PoseCells {
             support: Support::empty(dims),
             buf_a: vec![0.0; total],
             support_a: Support::empty(dims),
-            buf_b: vec![0.0; total],
-            support_b: Support::empty(dims),
-            excite: Kernel::gaussian(params.excite_taps, params.excite_sigma_cells, dims),
-            inhibit: Kernel::gaussian(params.inhibit_taps, params.inhibit_sigma_cells, dims),
-            line_bases: Vec::new(),
+            box_a: Vec::new(),
+            box_b: Vec::new(),
+            box_c: Vec::new(),
+            excite: Kernel::gaussian(params.excite_taps, params.excite_sigma_cells),
+            inhibit: Kernel::gaussian(params.inhibit_taps, params.inhibit_sigma_cells),
             phase_xy: vec![[0.0; 2]; dims[3]],
             phase_z: 0.0,
             phase_yaw: 0.0,
@@ -205,8 +193,8 @@ impl PoseCells {
         self.phase_z = frac[2];
         self.phase_yaw = frac[3];
         let mut index = 0;
-        for a in 0..AXES {
-            let i = (c[a].round() as i64).rem_euclid(self.dims[a] as i64) as usize;
+        for (a, &ca) in c.iter().enumerate() {
+            let i = (ca.round() as i64).rem_euclid(self.dims[a] as i64) as usize;
             self.support.insert(a, i);
             index += i * self.strides[a];
         }
@@ -299,136 +287,152 @@ impl PoseCells {
     pub fn attractor_dynamics(&mut self) {
         let dims = self.dims;
         let strides = self.strides;
+        // The working box: the support dilated by the excitation radius on every axis, stored densely (x fastest)
+        // with a map from box index to network index per axis. Every cell the step can make non-zero is in it.
         let re = self.excite.radius();
-
-        // Excitation: four wrapped 1-D convolutions, each widening the support along its axis.
-        // activity → a (x) → b (y) → a (z) → b (yaw).
-        let mut next = self.support.clone();
-        let passes: [(bool, usize); AXES] = [(true, 0), (false, 1), (true, 2), (false, 3)];
-        for (to_a, axis) in passes {
-            let out_axis = dilate(&next.mask[axis], re);
-            let mut out_support = next.clone();
-            out_support.mask[axis] = out_axis;
-            out_support.finish();
-            let (src, src_support_for_lines, dst, dst_support) = if axis == 0 {
-                (&self.activity, &next, &mut self.buf_a, &mut self.support_a)
-            } else if to_a {
-                (&self.buf_b, &next, &mut self.buf_a, &mut self.support_a)
-            } else {
-                (&self.buf_a, &next, &mut self.buf_b, &mut self.support_b)
-            };
-            clear_region(dst, dst_support, strides);
-            convolve_axis(
-                src,
-                dst,
-                dims,
-                strides,
-                axis,
-                &self.excite,
-                src_support_for_lines,
-                &out_support.list[axis],
-                &mut self.line_bases,
-            );
-            *dst_support = out_support.clone();
-            next = out_support;
-        }
-        // Excited activity e is in buf_b over `next`.
-
-        // Inhibition: the same separable blur with the wider kernel, needed only where e may be non-zero.
-        // b (e) → a (x) → activity (y) → a (z) → activity (yaw).
-        let e_support = next;
-        clear_region(&mut self.buf_a, &self.support_a, strides);
-        convolve_axis(
-            &self.buf_b,
-            &mut self.buf_a,
-            dims,
-            strides,
-            0,
-            &self.inhibit,
-            &e_support,
-            &e_support.list[0],
-            &mut self.line_bases,
-        );
-        self.support_a = e_support.clone();
-        clear_region(&mut self.activity, &self.support, strides);
-        convolve_axis(
-            &self.buf_a,
-            &mut self.activity,
-            dims,
-            strides,
+        let lists: [Vec<u16>; AXES] = std::array::from_fn(|a| {
+            dilate(&self.support.mask[a], re)
+                .iter()
+                .enumerate()
+                .filter(|(_, &m)| m)
+                .map(|(i, _)| i as u16)
+                .collect()
+        });
+        let shape: [usize; AXES] = std::array::from_fn(|a| lists[a].len());
+        let total: usize = shape.iter().product();
+        let box_strides = [
             1,
-            &self.inhibit,
-            &e_support,
-            &e_support.list[1],
-            &mut self.line_bases,
-        );
-        self.support = e_support.clone();
-        clear_region(&mut self.buf_a, &self.support_a, strides);
-        convolve_axis(
-            &self.activity,
-            &mut self.buf_a,
-            dims,
-            strides,
-            2,
-            &self.inhibit,
-            &e_support,
-            &e_support.list[2],
-            &mut self.line_bases,
-        );
-        clear_region(&mut self.activity, &self.support, strides);
-        convolve_axis(
-            &self.buf_a,
-            &mut self.activity,
-            dims,
-            strides,
-            3,
-            &self.inhibit,
-            &e_support,
-            &e_support.list[3],
-            &mut self.line_bases,
-        );
+            shape[0],
+            shape[0] * shape[1],
+            shape[0] * shape[1] * shape[2],
+        ];
+        for buf in [&mut self.box_a, &mut self.box_b, &mut self.box_c] {
+            buf.clear();
+            buf.resize(total, 0.0);
+        }
 
-        // v = e − w·I; global inhibition relative to max(v); clamp at 0; normalise.
+        // Gather the activity into the box.
+        for_each_box_cell(&lists, strides, |local, global| {
+            self.box_a[local] = self.activity[global]
+        });
+
+        // Excitation, then inhibition of the excited activity: four wrapped 1-D convolutions each.
+        let excite_taps = TapTable::new(&lists, dims, self.excite.radius());
+        let inhibit_taps = TapTable::new(&lists, dims, self.inhibit.radius());
+        let (a, b, c) = (&mut self.box_a, &mut self.box_b, &mut self.box_c);
+        convolve_box(
+            a,
+            b,
+            shape,
+            box_strides,
+            0,
+            &self.excite.weights,
+            &excite_taps,
+        );
+        convolve_box(
+            b,
+            a,
+            shape,
+            box_strides,
+            1,
+            &self.excite.weights,
+            &excite_taps,
+        );
+        convolve_box(
+            a,
+            b,
+            shape,
+            box_strides,
+            2,
+            &self.excite.weights,
+            &excite_taps,
+        );
+        convolve_box(
+            b,
+            a,
+            shape,
+            box_strides,
+            3,
+            &self.excite.weights,
+            &excite_taps,
+        );
+        // e is in a.
+        convolve_box(
+            a,
+            b,
+            shape,
+            box_strides,
+            0,
+            &self.inhibit.weights,
+            &inhibit_taps,
+        );
+        convolve_box(
+            b,
+            c,
+            shape,
+            box_strides,
+            1,
+            &self.inhibit.weights,
+            &inhibit_taps,
+        );
+        convolve_box(
+            c,
+            b,
+            shape,
+            box_strides,
+            2,
+            &self.inhibit.weights,
+            &inhibit_taps,
+        );
+        convolve_box(
+            b,
+            c,
+            shape,
+            box_strides,
+            3,
+            &self.inhibit.weights,
+            &inhibit_taps,
+        );
+        // The inhibition I is in c: v = e − w·I, global inhibition relative to max(v), clamp, normalise.
         let w = self.params.inhibit_weight as f32;
         let mut v_max = f32::MIN;
-        for_each_cell(&e_support, strides, |i| {
-            let v = self.buf_b[i] - w * self.activity[i];
-            self.activity[i] = v;
-            v_max = v_max.max(v);
-        });
+        for (e, i) in a.iter_mut().zip(c.iter()) {
+            *e -= w * i;
+            v_max = v_max.max(*e);
+        }
         let g = self.params.global_inhibition as f32 * v_max.max(0.0);
         let mut sum = 0.0f64;
-        for_each_cell(&e_support, strides, |i| {
-            let v = (self.activity[i] - g).max(0.0);
-            self.activity[i] = v;
-            sum += v as f64;
-        });
-        let mut support = Support::empty(dims);
-        if sum > 0.0 && sum.is_finite() {
-            let inv = (1.0 / sum) as f32;
-            let activity = &mut self.activity;
-            for_each_cell(&e_support, strides, |i| {
-                let v = activity[i] * inv;
-                activity[i] = v;
-                if v > 0.0 {
-                    let mut rest = i;
-                    for a in (0..AXES).rev() {
-                        support.mask[a][rest / strides[a]] = true;
-                        rest %= strides[a];
-                    }
-                }
-            });
-            // Every cell of e_support outside the new (smaller) product was clamped to zero.
-            support.finish();
-            self.support = support;
-        } else {
-            // Cannot happen for finite input (max(v) > 0 whenever any cell is positive); recover to a single cell
-            // rather than carry a non-finite or empty network.
-            let centre = CellCoord::from_array(self.dims.map(|n| (n / 2) as f64));
-            clear_region(&mut self.activity, &e_support, strides);
-            self.support = Support::empty(dims);
-            self.reset(centre);
+        for v in a.iter_mut() {
+            *v = (*v - g).max(0.0);
+            sum += *v as f64;
         }
+        if !(sum > 0.0 && sum.is_finite()) {
+            // Cannot happen for finite input (max(v) > 0 whenever a cell is positive); recover to one cell rather
+            // than carry a non-finite or empty network.
+            let centre = CellCoord::from_array(self.dims.map(|n| (n / 2) as f64));
+            self.reset(centre);
+            return;
+        }
+        let inv = (1.0 / sum) as f32;
+
+        // Scatter back: clear the old support, write the box, record the new support.
+        clear_region(&mut self.activity, &self.support, strides);
+        let mut support = Support::empty(dims);
+        let activity = &mut self.activity;
+        let local = &self.box_a;
+        for_each_box_cell(&lists, strides, |l, global| {
+            let v = local[l] * inv;
+            if v > 0.0 {
+                activity[global] = v;
+                let mut rest = global;
+                for a in (0..AXES).rev() {
+                    support.mask[a][rest / strides[a]] = true;
+                    rest %= strides[a];
+                }
+            }
+        });
+        support.finish();
+        self.support = support;
     }
 
     /// Shifts the activity by the odometry of one step.
@@ -628,6 +632,27 @@ impl PoseCells {
     }
 }
 
+impl PartialEq for PoseCells {
+    /// Equal when they would evolve identically: same parameters, activity and phases (working buffers aside).
+    fn eq(&self, other: &Self) -> bool {
+        self.params == other.params
+            && self.activity == other.activity
+            && self.phase_xy == other.phase_xy
+            && self.phase_z == other.phase_z
+            && self.phase_yaw == other.phase_yaw
+    }
+}
+
+impl std::fmt::Debug for PoseCells {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PoseCells")
+            .field("dims", &self.dims)
+            .field("support_cells", &self.support_cells())
+            .field("centre", &self.decode())
+            .finish_non_exhaustive()
+    }
+}
+
 /// Wrapped difference a − b on a ring of length n, in (−n/2, n/2].
 pub fn wrapped_delta(a: f64, b: f64, n: f64) -> f64 {
     let d = (a - b).rem_euclid(n);
@@ -694,45 +719,98 @@ fn clear_region(buf: &mut [f32], support: &Support, strides: [usize; AXES]) {
     for_each_cell(support, strides, |i| buf[i] = 0.0);
 }
 
-/// dst[o along axis] = Σ_t k[t] · src[o + t − r along axis], for every line whose other coordinates are in
-/// `lines`' support and every output index in `outputs`. Cells of `src` outside its support must be zero.
-#[allow(clippy::too_many_arguments)]
-fn convolve_axis(
-    src: &[f32],
-    dst: &mut [f32],
-    dims: [usize; AXES],
+/// Visits every cell of the box spanned by `lists` (x fastest) with its box index and its network index.
+fn for_each_box_cell(
+    lists: &[Vec<u16>; AXES],
     strides: [usize; AXES],
-    axis: usize,
-    kernel: &Kernel,
-    lines: &Support,
-    outputs: &[u16],
-    bases: &mut Vec<usize>,
+    mut f: impl FnMut(usize, usize),
 ) {
-    bases.clear();
-    let others: Vec<usize> = (0..AXES).filter(|&a| a != axis).collect();
-    for &i2 in &lines.list[others[2]] {
-        for &i1 in &lines.list[others[1]] {
-            for &i0 in &lines.list[others[0]] {
-                bases.push(
-                    i0 as usize * strides[others[0]]
-                        + i1 as usize * strides[others[1]]
-                        + i2 as usize * strides[others[2]],
-                );
+    let mut local = 0;
+    for &k in &lists[3] {
+        for &z in &lists[2] {
+            let plane = k as usize * strides[3] + z as usize * strides[2];
+            for &y in &lists[1] {
+                let row = plane + y as usize * strides[1];
+                for &x in &lists[0] {
+                    f(local, row + x as usize);
+                    local += 1;
+                }
             }
         }
     }
-    let taps = kernel.weights.len();
-    let table = &kernel.taps_table[axis];
-    let stride = strides[axis];
-    debug_assert_eq!(table.len(), dims[axis] * taps);
-    for &base in bases.iter() {
-        for &o in outputs {
-            let row = &table[o as usize * taps..(o as usize + 1) * taps];
-            let mut acc = 0.0f32;
-            for (w, &s) in kernel.weights.iter().zip(row) {
-                acc += w * src[base + s as usize * stride];
+}
+
+/// Per axis, for each box index o and tap t, the box index of the source cell `list[o] + t − r` (wrapped), or
+/// `None` when that cell is outside the box (it is then zero).
+struct TapTable {
+    taps: usize,
+    sources: [Vec<Option<u16>>; AXES],
+}
+
+impl TapTable {
+    fn new(lists: &[Vec<u16>; AXES], dims: [usize; AXES], r: usize) -> Self {
+        let taps = 2 * r + 1;
+        let sources = std::array::from_fn(|a| {
+            let n = dims[a];
+            let mut inverse = vec![None; n];
+            for (local, &g) in lists[a].iter().enumerate() {
+                inverse[g as usize] = Some(local as u16);
             }
-            dst[base + o as usize * stride] = acc;
+            let mut table = Vec::with_capacity(lists[a].len() * taps);
+            for &g in &lists[a] {
+                for t in 0..taps {
+                    table.push(inverse[wrap(g as i64 + t as i64 - r as i64, n)]);
+                }
+            }
+            table
+        });
+        Self { taps, sources }
+    }
+}
+
+/// dst = src convolved along `axis` with `weights` (wrapped, through the tap table). Along y, z and yaw the work is
+/// done a whole row of x (or plane, or volume) at a time, contiguous in memory.
+fn convolve_box(
+    src: &[f32],
+    dst: &mut [f32],
+    shape: [usize; AXES],
+    strides: [usize; AXES],
+    axis: usize,
+    weights: &[f32],
+    table: &TapTable,
+) {
+    let taps = table.taps;
+    let sources = &table.sources[axis];
+    if axis == 0 {
+        let n = shape[0];
+        for (out_row, in_row) in dst.chunks_exact_mut(n).zip(src.chunks_exact(n)) {
+            for (o, out) in out_row.iter_mut().enumerate() {
+                let mut acc = 0.0f32;
+                for (w, s) in weights.iter().zip(&sources[o * taps..(o + 1) * taps]) {
+                    if let Some(s) = s {
+                        acc += w * in_row[*s as usize];
+                    }
+                }
+                *out = acc;
+            }
+        }
+        return;
+    }
+    // Blocks: `outer` blocks of shape[axis] rows, each row `inner` contiguous cells.
+    let inner = strides[axis];
+    let block = inner * shape[axis];
+    for (out_block, in_block) in dst.chunks_exact_mut(block).zip(src.chunks_exact(block)) {
+        for o in 0..shape[axis] {
+            let out = &mut out_block[o * inner..(o + 1) * inner];
+            out.iter_mut().for_each(|v| *v = 0.0);
+            for (w, s) in weights.iter().zip(&sources[o * taps..(o + 1) * taps]) {
+                if let Some(s) = s {
+                    let input = &in_block[*s as usize * inner..(*s as usize + 1) * inner];
+                    for (d, x) in out.iter_mut().zip(input) {
+                        *d += w * x;
+                    }
+                }
+            }
         }
     }
 }
@@ -771,6 +849,11 @@ impl TryFrom<PoseCellsState> for PoseCells {
     type Error = String;
 
     fn try_from(s: PoseCellsState) -> Result<Self, String> {
+        let check = super::params::Params {
+            pose_cells: s.params.clone(),
+            ..Default::default()
+        };
+        check.validate().map_err(|e| e.to_string())?;
         let mut p = PoseCells::new(&s.params, CellCoord::from_array([0.0; AXES]));
         clear_region(&mut p.activity, &p.support, p.strides);
         p.support.clear();
