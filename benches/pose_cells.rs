@@ -9,25 +9,10 @@ use hippo3d::core::pose_cells::{CellCoord, PoseCellMotion, PoseCells};
 fn pose_cell_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("pose_cell_step");
     for (n_z, label) in [(11, "21x21x11x36"), (1, "21x21x1x36")] {
-        let params = PoseCellParams {
-            n_z,
-            ..PoseCellParams::default()
-        };
-        let mut cells = PoseCells::new(
-            &params,
-            CellCoord {
-                x: 10.0,
-                y: 10.0,
-                z: 0.0,
-                yaw: 3.0,
-            },
-        );
-        let motion = PoseCellMotion {
-            heading_frame_xy_m: [0.05, 0.0],
-            down_m: 0.002,
-            dyaw_rad: 0.003,
-            attitude_yaw_rad: 0.0,
-        };
+        let params = PoseCellParams { n_z, ..PoseCellParams::default() };
+        let mut cells = PoseCells::new(&params, CellCoord { x: 10.0, y: 10.0, z: 0.0, yaw: 3.0 });
+        let motion =
+            PoseCellMotion { heading_frame_xy_m: [0.05, 0.0], down_m: 0.002, dyaw_rad: 0.003, attitude_yaw_rad: 0.0 };
         for _ in 0..100 {
             cells.step(&motion);
         }

@@ -9,11 +9,7 @@ use hippo3d::app::case_study_one::{self, Config};
 use hippo3d::config::load_toml;
 
 #[derive(Parser)]
-#[command(
-    name = "hippo3d",
-    version,
-    about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)"
-)]
+#[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -57,16 +53,9 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Bench {
-            bench:
-                Bench::CaseStudyOne {
-                    seeds,
-                    wrong_template_rate,
-                    params,
-                    json,
-                    plot,
-                },
-        } => bench_case_study_one(&seeds, wrong_template_rate, &params, json, plot),
+        Command::Bench { bench: Bench::CaseStudyOne { seeds, wrong_template_rate, params, json, plot } } => {
+            bench_case_study_one(&seeds, wrong_template_rate, &params, json, plot)
+        }
     }
 }
 
@@ -82,14 +71,11 @@ fn bench_case_study_one(
     }
     let seeds = case_study_one::parse_seeds(seeds).map_err(anyhow::Error::msg)?;
     let config: Config = load_toml(params)?;
-    config
-        .slam
-        .validate()
-        .with_context(|| format!("{}", params.display()))?;
+    config.slam.validate().with_context(|| format!("{}", params.display()))?;
     let mut runs = Vec::new();
     for (i, &seed) in seeds.iter().enumerate() {
-        let (result, trace) = case_study_one::run(&config, seed, r)
-            .with_context(|| format!("case study one, seed {seed}"))?;
+        let (result, trace) =
+            case_study_one::run(&config, seed, r).with_context(|| format!("case study one, seed {seed}"))?;
         if i == 0 {
             if let Some(path) = &plot {
                 hippo3d::app::plot::case_study_one(path, &trace, &result)
@@ -130,10 +116,7 @@ fn bench_case_study_one(
     }
     let summary = case_study_one::summarise(&runs, r);
     if json {
-        println!(
-            "{}",
-            serde_json::json!({ "runs": runs, "summary": summary })
-        );
+        println!("{}", serde_json::json!({ "runs": runs, "summary": summary }));
     } else {
         println!(
             "R = {:.2}: {} runs, median ratio {:.3}, max ratio {:.3}, map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m, mean loop closures {:.1}, {:.0} steps/s",

@@ -8,16 +8,9 @@ fn two_seeds_beat_dead_reckoning() {
     let config: Config = hippo3d::config::load_toml(&path).unwrap();
     for seed in [1, 2] {
         let (result, trace) = case_study_one::run(&config, seed, 0.2).unwrap();
-        assert!(
-            result.ratio < 1.0,
-            "seed {seed}: map/DR ATE ratio {:.3}",
-            result.ratio
-        );
+        assert!(result.ratio < 1.0, "seed {seed}: map/DR ATE ratio {:.3}", result.ratio);
         assert!(result.loop_closures > 0, "seed {seed}: no loop closure");
-        assert!(trace
-            .published
-            .iter()
-            .all(|p| p.iter().all(|v| v.is_finite())));
+        assert!(trace.published.iter().all(|p| p.iter().all(|v| v.is_finite())));
         assert_eq!(trace.truth.len(), trace.published.len());
     }
 }

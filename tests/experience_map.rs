@@ -5,18 +5,10 @@ use hippo3d::core::params::ExperienceMapParams;
 use hippo3d::core::pose_cells::CellCoord;
 use nalgebra::{Isometry3, Quaternion, UnitQuaternion, Vector3};
 
-const CELL: CellCoord = CellCoord {
-    x: 0.0,
-    y: 0.0,
-    z: 0.0,
-    yaw: 0.0,
-};
+const CELL: CellCoord = CellCoord { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 };
 
 fn params() -> ExperienceMapParams {
-    ExperienceMapParams {
-        max_sweeps_per_step: 10_000,
-        ..ExperienceMapParams::default()
-    }
+    ExperienceMapParams { max_sweeps_per_step: 10_000, ..ExperienceMapParams::default() }
 }
 
 /// A 10 m square flown with a yaw drift of 1.5° per experience and a 2 % scale error, as dead reckoning
@@ -37,17 +29,10 @@ fn drifted_square(per_side: usize) -> (ExperienceMap, Vec<Vector3<f64>>) {
     let mut current = 0;
     for side in 0..4 {
         for i in 0..per_side {
-            let turn = if i == per_side - 1 {
-                std::f64::consts::FRAC_PI_2
-            } else {
-                0.0
-            };
+            let turn = if i == per_side - 1 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
             let true_step = level_pose(Vector3::new(step, 0.0, 0.0), turn);
             true_pose *= true_step;
-            let measured = level_pose(
-                Vector3::new(step * 1.02, 0.0, 0.05),
-                turn + 1.5f64.to_radians(),
-            );
+            let measured = level_pose(Vector3::new(step * 1.02, 0.0, 0.05), turn + 1.5f64.to_radians());
             let last = side == 3 && i == per_side - 1;
             if last {
                 // Back at the start: the view recognises the anchor, one true step ahead of the current experience.
@@ -84,25 +69,14 @@ fn a_drifted_square_loop_with_one_closure_converges() {
     }
     let after = rms_error(&map, &truth);
     assert!(before > 1.0, "the square really drifted ({before:.2} m)");
-    assert!(
-        after < 0.35 * before,
-        "RMS error {before:.2} m → {after:.2} m"
-    );
+    assert!(after < 0.35 * before, "RMS error {before:.2} m → {after:.2} m");
     // The loop residual is spread over the links: the closure is nearly consistent now.
     let closure = map.links().iter().find(|l| l.loop_closure).unwrap();
     let last = &map.experiences()[closure.from].map_from_experience;
-    let residual = (last * closure.from_to).translation.vector
-        - map.experiences()[0].map_from_experience.translation.vector;
-    assert!(
-        residual.norm() < 0.5,
-        "closure residual {:.2} m",
-        residual.norm()
-    );
-    assert_eq!(
-        map.experiences()[0].map_from_experience,
-        anchor,
-        "the anchor moved"
-    );
+    let residual =
+        (last * closure.from_to).translation.vector - map.experiences()[0].map_from_experience.translation.vector;
+    assert!(residual.norm() < 0.5, "closure residual {:.2} m", residual.norm());
+    assert_eq!(map.experiences()[0].map_from_experience, anchor, "the anchor moved");
 }
 
 #[test]
@@ -117,10 +91,7 @@ fn the_anchor_never_moves() {
 
 #[test]
 fn correction_stops_when_moves_are_tiny_and_a_sweep_cap_bounds_a_step() {
-    let capped = ExperienceMapParams {
-        max_sweeps_per_step: 3,
-        ..ExperienceMapParams::default()
-    };
+    let capped = ExperienceMapParams { max_sweeps_per_step: 3, ..ExperienceMapParams::default() };
     let mut map = ExperienceMap::new(
         &capped,
         [21, 21, 11, 36],
@@ -130,13 +101,7 @@ fn correction_stops_when_moves_are_tiny_and_a_sweep_cap_bounds_a_step() {
         None,
         0,
     );
-    let (a, _) = map.extend(
-        0,
-        level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0),
-        CELL,
-        None,
-        0,
-    );
+    let (a, _) = map.extend(0, level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0), CELL, None, 0);
     map.close_loop(a, 0, level_pose(Vector3::new(-1.5, 0.0, 0.0), 0.0), 0);
     let (sweeps, _) = map.correct();
     assert_eq!(sweeps, 3, "a step runs at most max_sweeps_per_step");
@@ -152,19 +117,12 @@ fn correction_stops_when_moves_are_tiny_and_a_sweep_cap_bounds_a_step() {
 
 #[test]
 fn quaternion_yaw_averaging_is_sign_flip_invariant() {
-    let q =
-        |yaw_deg: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians());
-    let flip = |u: UnitQuaternion<f64>| {
-        UnitQuaternion::new_unchecked(Quaternion::from(-u.into_inner().coords))
-    };
+    let q = |yaw_deg: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians());
+    let flip = |u: UnitQuaternion<f64>| UnitQuaternion::new_unchecked(Quaternion::from(-u.into_inner().coords));
     let a = [q(170.0), flip(q(-170.0)), q(180.0), flip(q(175.0))];
     let m = mean_yaw(&a).unwrap();
     // 170°, 190°, 180°, 175° average to 178.75° (across the ±180° seam, whatever the quaternions' signs).
-    assert!(
-        (m.to_degrees().rem_euclid(360.0) - 178.75).abs() < 0.1,
-        "mean {}°",
-        m.to_degrees()
-    );
+    assert!((m.to_degrees().rem_euclid(360.0) - 178.75).abs() < 0.1, "mean {}°", m.to_degrees());
     for deg in [-179.0, -90.0, 0.0, 45.0, 179.0] {
         assert!((yaw_of(&flip(q(deg))) - deg.to_radians()).abs() < 1e-12);
     }

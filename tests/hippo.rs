@@ -1,8 +1,6 @@
 //! The Hippo 3D step: determinism, save/load, input checks, published pose.
 
-use hippo3d::core::{
-    BodyMotion, Hippo3d, InputError, MapEvent, OdometryInput, Params, StepOutput, ViewInput,
-};
+use hippo3d::core::{BodyMotion, Hippo3d, InputError, MapEvent, OdometryInput, Params, StepOutput, ViewInput};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -20,34 +18,17 @@ fn inputs(seed: u64) -> Vec<(OdometryInput, Option<ViewInput>)> {
             let t_us = 5_000_000 + i as u64 * 100_000;
             let true_yaw = rate * i as f64 * dt;
             yaw += (rate + 0.002 + rng.gen_range(-0.01..0.01)) * dt;
-            let pos = Vector3::new(
-                radius * true_yaw.sin(),
-                radius * (1.0 - true_yaw.cos()),
-                0.0,
-            );
+            let pos = Vector3::new(radius * true_yaw.sin(), radius * (1.0 - true_yaw.cos()), 0.0);
             let odometry = OdometryInput {
                 t_us,
-                motion: BodyMotion::Velocity(Vector3::new(
-                    speed + rng.gen_range(-0.04..0.04),
-                    0.0,
-                    0.0,
-                )),
+                motion: BodyMotion::Velocity(Vector3::new(speed + rng.gen_range(-0.04..0.04), 0.0, 0.0)),
                 ned_from_body: UnitQuaternion::from_euler_angles(0.02, -0.03, yaw),
                 depth_m: Some(3.0 + 0.001 * i as f64),
             };
             let view = (i % 2 == 0).then(|| {
-                let place =
-                    ((pos.x / 1.5).floor() as i64 * 1000 + (pos.y / 1.5).floor() as i64) as u64;
-                let template = if rng.gen_bool(0.1) {
-                    rng.gen_range(0..2000)
-                } else {
-                    place
-                };
-                ViewInput {
-                    t_us,
-                    template,
-                    score: 1.0,
-                }
+                let place = ((pos.x / 1.5).floor() as i64 * 1000 + (pos.y / 1.5).floor() as i64) as u64;
+                let template = if rng.gen_bool(0.1) { rng.gen_range(0..2000) } else { place };
+                ViewInput { t_us, template, score: 1.0 }
             });
             (odometry, view)
         })
@@ -72,15 +53,8 @@ fn the_same_inputs_give_bit_identical_outputs() {
     let a = run(&mut Hippo3d::new(Params::default()).unwrap(), &inputs);
     let b = run(&mut Hippo3d::new(Params::default()).unwrap(), &inputs);
     assert_eq!(a, b);
-    assert_eq!(
-        serde_json::to_string(&a).unwrap(),
-        serde_json::to_string(&b).unwrap()
-    );
-    let closures = a
-        .iter()
-        .flat_map(|o| &o.events)
-        .filter(|e| matches!(e, MapEvent::LoopClosure { .. }))
-        .count();
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    let closures = a.iter().flat_map(|o| &o.events).filter(|e| matches!(e, MapEvent::LoopClosure { .. })).count();
     assert!(closures > 0, "the second lap closes loops");
 }
 
@@ -105,14 +79,8 @@ fn a_corrupt_state_is_an_error() {
     assert!(Hippo3d::load_state("not json").is_err());
     let mut slam = Hippo3d::new(Params::default()).unwrap();
     run(&mut slam, &inputs(1)[..20]);
-    let saved = slam
-        .save_state()
-        .unwrap()
-        .replace("\"n_x\":21", "\"n_x\":0");
-    assert!(
-        Hippo3d::load_state(&saved).is_err(),
-        "invalid parameters inside a state are refused"
-    );
+    let saved = slam.save_state().unwrap().replace("\"n_x\":21", "\"n_x\":0");
+    assert!(Hippo3d::load_state(&saved).is_err(), "invalid parameters inside a state are refused");
 }
 
 #[test]
@@ -122,56 +90,22 @@ fn bad_inputs_are_refused_and_change_nothing() {
     run(&mut slam, &inputs[..10]);
     let before = slam.clone();
     let good = inputs[10].0;
-    let nan = OdometryInput {
-        motion: BodyMotion::Velocity(Vector3::new(f64::NAN, 0.0, 0.0)),
-        ..good
-    };
+    let nan = OdometryInput { motion: BodyMotion::Velocity(Vector3::new(f64::NAN, 0.0, 0.0)), ..good };
     assert_eq!(slam.step(&nan), Err(InputError::NonFinite("body motion")));
-    let depth = OdometryInput {
-        depth_m: Some(f64::INFINITY),
-        ..good
-    };
+    let depth = OdometryInput { depth_m: Some(f64::INFINITY), ..good };
     assert_eq!(slam.step(&depth), Err(InputError::NonFinite("depth")));
-    let fast = OdometryInput {
-        motion: BodyMotion::Velocity(Vector3::new(40.0, 0.0, 0.0)),
-        ..good
-    };
-    assert!(matches!(
-        slam.step(&fast),
-        Err(InputError::AbsurdSpeed { .. })
-    ));
-    let old = OdometryInput {
-        t_us: inputs[3].0.t_us,
-        ..good
-    };
-    assert!(matches!(
-        slam.step(&old),
-        Err(InputError::OutOfOrder { .. })
-    ));
+    let fast = OdometryInput { motion: BodyMotion::Velocity(Vector3::new(40.0, 0.0, 0.0)), ..good };
+    assert!(matches!(slam.step(&fast), Err(InputError::AbsurdSpeed { .. })));
+    let old = OdometryInput { t_us: inputs[3].0.t_us, ..good };
+    assert!(matches!(slam.step(&old), Err(InputError::OutOfOrder { .. })));
     assert_eq!(
-        slam.add_view(ViewInput {
-            t_us: good.t_us,
-            template: 1,
-            score: f64::NAN
-        }),
+        slam.add_view(ViewInput { t_us: good.t_us, template: 1, score: f64::NAN }),
         Err(InputError::NonFinite("view score"))
     );
-    assert_eq!(
-        slam.add_view(ViewInput {
-            t_us: good.t_us,
-            template: 1,
-            score: 1.5
-        }),
-        Err(InputError::BadScore(1.5))
-    );
+    assert_eq!(slam.add_view(ViewInput { t_us: good.t_us, template: 1, score: 1.5 }), Err(InputError::BadScore(1.5)));
     assert_eq!(slam, before, "refused inputs leave the state as it was");
     let out = slam.step(&good).unwrap();
-    assert!(out
-        .map_from_body
-        .translation
-        .vector
-        .iter()
-        .all(|v| v.is_finite()));
+    assert!(out.map_from_body.translation.vector.iter().all(|v| v.is_finite()));
 }
 
 #[test]
@@ -182,10 +116,7 @@ fn the_published_pose_is_the_experience_pose_composed_with_odometry_and_keeps_ro
     // Before any loop closure the published pose is the dead reckoning.
     for (o, (i, _)) in outputs.iter().zip(&inputs) {
         let d = (o.map_from_body.translation.vector - o.odom_from_body.translation.vector).norm();
-        assert!(
-            d < 1e-9,
-            "published and dead reckoning differ by {d} m before any closure"
-        );
+        assert!(d < 1e-9, "published and dead reckoning differ by {d} m before any closure");
         let (roll, pitch, _) = o.map_from_body.rotation.euler_angles();
         let (r0, p0, _) = i.ned_from_body.euler_angles();
         assert!((roll - r0).abs() < 1e-9 && (pitch - p0).abs() < 1e-9);
@@ -193,9 +124,5 @@ fn the_published_pose_is_the_experience_pose_composed_with_odometry_and_keeps_ro
     }
     // Depth from the pressure sensor drives z.
     let last = outputs.last().unwrap();
-    assert!(
-        (last.odom_from_body.translation.z - 0.059).abs() < 1e-6,
-        "z = {}",
-        last.odom_from_body.translation.z
-    );
+    assert!((last.odom_from_body.translation.z - 0.059).abs() < 1e-6, "z = {}", last.odom_from_body.translation.z);
 }

@@ -10,29 +10,21 @@ fn repo_file(name: &str) -> String {
 
 #[test]
 fn default_toml_equals_the_defaults_in_code() {
-    let from_file =
-        Params::from_toml_str(&repo_file("params/default.toml")).expect("default.toml parses");
+    let from_file = Params::from_toml_str(&repo_file("params/default.toml")).expect("default.toml parses");
     assert_eq!(from_file, Params::default());
     // Every key of the defaults is written in the file (not merely defaulted).
     let file: toml::Value = toml::from_str(&repo_file("params/default.toml")).unwrap();
     let code = toml::Value::try_from(Params::default()).unwrap();
-    assert_eq!(
-        file, code,
-        "params/default.toml must list every key with its default"
-    );
+    assert_eq!(file, code, "params/default.toml must list every key with its default");
 }
 
 #[test]
 fn case_study_one_toml_parses() {
-    let config: case_study_one::Config =
-        toml::from_str(&repo_file("params/case-study-one.toml")).unwrap();
+    let config: case_study_one::Config = toml::from_str(&repo_file("params/case-study-one.toml")).unwrap();
     config.slam.validate().unwrap();
     let file: toml::Value = toml::from_str(&repo_file("params/case-study-one.toml")).unwrap();
     let scenario = toml::Value::try_from(case_study_one::Scenario::default()).unwrap();
-    assert_eq!(
-        file["scenario"], scenario,
-        "the scenario defaults in code equal the shipped file"
-    );
+    assert_eq!(file["scenario"], scenario, "the scenario defaults in code equal the shipped file");
 }
 
 #[test]
@@ -49,30 +41,15 @@ fn out_of_range_values_are_errors_naming_the_key() {
     for (text, key) in [
         ("[pose_cells]\nn_x = 0\n", "pose_cells.n_x"),
         ("[pose_cells]\nexcite_taps = 4\n", "pose_cells.excite_taps"),
-        (
-            "[pose_cells]\ncell_size_xy_m = -1.0\n",
-            "pose_cells.cell_size_xy_m",
-        ),
-        (
-            "[pose_cells]\nglobal_inhibition = 1.5\n",
-            "pose_cells.global_inhibition",
-        ),
+        ("[pose_cells]\ncell_size_xy_m = -1.0\n", "pose_cells.cell_size_xy_m"),
+        ("[pose_cells]\nglobal_inhibition = 1.5\n", "pose_cells.global_inhibition"),
         ("[view_cells]\nmax_energy = 0.01\n", "view_cells.max_energy"),
-        (
-            "[experience_map]\nview_confirmations = 0\n",
-            "experience_map.view_confirmations",
-        ),
+        ("[experience_map]\nview_confirmations = 0\n", "experience_map.view_confirmations"),
         ("[uncertainty]\nbase_m = nan\n", "uncertainty.base_m"),
-        (
-            "[odometry]\nmax_speed_mps = inf\n",
-            "odometry.max_speed_mps",
-        ),
+        ("[odometry]\nmax_speed_mps = inf\n", "odometry.max_speed_mps"),
     ] {
         let err = Params::from_toml_str(text).unwrap_err();
-        assert!(
-            matches!(err, ParamsError::OutOfRange { .. }),
-            "{text}: {err}"
-        );
+        assert!(matches!(err, ParamsError::OutOfRange { .. }), "{text}: {err}");
         assert!(err.to_string().contains(key), "{text}: {err}");
     }
 }

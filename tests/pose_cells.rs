@@ -14,10 +14,7 @@ fn settled(params: &PoseCellParams, centre: CellCoord) -> PoseCells {
 
 fn assert_valid(cells: &PoseCells) {
     let activity = cells.activity();
-    assert!(
-        activity.iter().all(|v| v.is_finite() && *v >= 0.0),
-        "activity must be finite and non-negative"
-    );
+    assert!(activity.iter().all(|v| v.is_finite() && *v >= 0.0), "activity must be finite and non-negative");
     let sum: f64 = activity.iter().map(|&v| v as f64).sum();
     assert!((sum - 1.0).abs() < 1e-4, "activity sums to {sum}");
 }
@@ -40,11 +37,7 @@ fn motion_along(params: &PoseCellParams, axis: usize, cells_per_step: f64) -> Po
         2 => m.down_m = cells_per_step * params.cell_size_z_m,
         _ => m.dyaw_rad = cells_per_step * std::f64::consts::TAU / params.n_yaw as f64,
     }
-    m.attitude_yaw_rad = if axis == 1 {
-        std::f64::consts::FRAC_PI_2
-    } else {
-        0.0
-    };
+    m.attitude_yaw_rad = if axis == 1 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
     m
 }
 
@@ -111,12 +104,7 @@ proptest! {
 #[test]
 fn packet_is_stable_at_rest_for_1000_steps() {
     let params = PoseCellParams::default();
-    let start = CellCoord {
-        x: 20.3,
-        y: 0.2,
-        z: 10.4,
-        yaw: 35.6,
-    };
+    let start = CellCoord { x: 20.3, y: 0.2, z: 10.4, yaw: 35.6 };
     let mut cells = settled(&params, start);
     let first = cells.decode();
     for _ in 0..1000 {
@@ -126,40 +114,21 @@ fn packet_is_stable_at_rest_for_1000_steps() {
     let d = delta(cells.decode(), first, [21, 21, 11, 36]);
     assert!(d.iter().all(|v| v.abs() < 1e-3), "drifted at rest by {d:?}");
     let d0 = delta(first, start, [21, 21, 11, 36]);
-    assert!(
-        d0.iter().all(|v| v.abs() < 1e-3),
-        "decoded {first:?} for a packet started at {start:?}"
-    );
+    assert!(d0.iter().all(|v| v.abs() < 1e-3), "decoded {first:?} for a packet started at {start:?}");
 }
 
 #[test]
 fn small_networks_work_classic_ratslam_and_3d_mode() {
     for (n_z, n_yaw) in [(1, 36), (11, 1), (1, 1)] {
-        let params = PoseCellParams {
-            n_z,
-            n_yaw,
-            ..PoseCellParams::default()
-        };
-        let mut cells = settled(
-            &params,
-            CellCoord {
-                x: 5.0,
-                y: 5.0,
-                z: 0.0,
-                yaw: 0.0,
-            },
-        );
+        let params = PoseCellParams { n_z, n_yaw, ..PoseCellParams::default() };
+        let mut cells = settled(&params, CellCoord { x: 5.0, y: 5.0, z: 0.0, yaw: 0.0 });
         let before = cells.decode();
         // 3-D mode takes the heading from the attitude: heading east moves +y.
         let motion = PoseCellMotion {
             heading_frame_xy_m: [0.1, 0.0],
             down_m: 0.05,
             dyaw_rad: 0.01,
-            attitude_yaw_rad: if n_yaw == 1 {
-                std::f64::consts::FRAC_PI_2
-            } else {
-                0.0
-            },
+            attitude_yaw_rad: if n_yaw == 1 { std::f64::consts::FRAC_PI_2 } else { 0.0 },
         };
         for _ in 0..50 {
             cells.step(&motion);
@@ -168,10 +137,7 @@ fn small_networks_work_classic_ratslam_and_3d_mode() {
         let after = cells.decode();
         let d = delta(after, before, [21, 21, n_z, n_yaw]);
         if n_yaw == 1 {
-            assert!(
-                (d[1] - 10.0).abs() < 0.1 && d[0].abs() < 0.1,
-                "{n_z}x{n_yaw}: moved {d:?}"
-            );
+            assert!((d[1] - 10.0).abs() < 0.1 && d[0].abs() < 0.1, "{n_z}x{n_yaw}: moved {d:?}");
             assert_eq!(after.yaw, 0.0, "a single yaw cell decodes to 0");
         } else {
             assert!(d[0] > 9.0, "{n_z}x{n_yaw}: moved {d:?}");
@@ -180,8 +146,7 @@ fn small_networks_work_classic_ratslam_and_3d_mode() {
             assert_eq!(after.z, 0.0);
         } else {
             assert!(
-                (d[2] - 10.0f64.rem_euclid(11.0) + 11.0).rem_euclid(11.0) < 0.1
-                    || (d[2] + 1.0).abs() < 0.1,
+                (d[2] - 10.0f64.rem_euclid(11.0) + 11.0).rem_euclid(11.0) < 0.1 || (d[2] + 1.0).abs() < 0.1,
                 "z moved {}",
                 d[2]
             );
@@ -192,60 +157,27 @@ fn small_networks_work_classic_ratslam_and_3d_mode() {
 #[test]
 fn injection_far_away_needs_several_views_to_move_the_packet() {
     let params = PoseCellParams::default();
-    let mut cells = settled(
-        &params,
-        CellCoord {
-            x: 5.0,
-            y: 5.0,
-            z: 5.0,
-            yaw: 0.0,
-        },
-    );
-    let there = settled(
-        &params,
-        CellCoord {
-            x: 15.0,
-            y: 15.0,
-            z: 5.0,
-            yaw: 18.0,
-        },
-    );
+    let mut cells = settled(&params, CellCoord { x: 5.0, y: 5.0, z: 5.0, yaw: 0.0 });
+    let there = settled(&params, CellCoord { x: 15.0, y: 15.0, z: 5.0, yaw: 18.0 });
     let (_, pmax) = there.max_cell();
-    let links: Vec<(u32, f32)> = there
-        .strongest_cells(0.05, 256)
-        .into_iter()
-        .map(|(i, w)| (i, w * pmax * 0.3))
-        .collect();
+    let links: Vec<(u32, f32)> =
+        there.strongest_cells(0.05, 256).into_iter().map(|(i, w)| (i, w * pmax * 0.3)).collect();
     cells.inject(&links, 1.0);
     cells.step(&PoseCellMotion::default());
     let d = cells.decode();
-    assert!(
-        (d.x - 5.0).abs() < 0.5,
-        "one view must not snap the packet: {d:?}"
-    );
+    assert!((d.x - 5.0).abs() < 0.5, "one view must not snap the packet: {d:?}");
     for _ in 0..10 {
         cells.inject(&links, 1.0);
         cells.step(&PoseCellMotion::default());
     }
     let d = cells.decode();
-    assert!(
-        (d.x - 15.0).abs() < 0.5 && (d.y - 15.0).abs() < 0.5,
-        "consistent views move the packet: {d:?}"
-    );
+    assert!((d.x - 15.0).abs() < 0.5 && (d.y - 15.0).abs() < 0.5, "consistent views move the packet: {d:?}");
 }
 
 #[test]
 fn serde_round_trip_keeps_the_network() {
     let params = PoseCellParams::default();
-    let mut cells = settled(
-        &params,
-        CellCoord {
-            x: 1.3,
-            y: 2.7,
-            z: 3.1,
-            yaw: 4.9,
-        },
-    );
+    let mut cells = settled(&params, CellCoord { x: 1.3, y: 2.7, z: 3.1, yaw: 4.9 });
     cells.step(&PoseCellMotion {
         heading_frame_xy_m: [0.13, -0.07],
         down_m: 0.02,
@@ -255,12 +187,7 @@ fn serde_round_trip_keeps_the_network() {
     let text = serde_json::to_string(&cells).unwrap();
     let mut back: PoseCells = serde_json::from_str(&text).unwrap();
     assert_eq!(back.activity(), cells.activity());
-    let m = PoseCellMotion {
-        heading_frame_xy_m: [0.2, 0.1],
-        down_m: -0.03,
-        dyaw_rad: 0.02,
-        attitude_yaw_rad: 0.0,
-    };
+    let m = PoseCellMotion { heading_frame_xy_m: [0.2, 0.1], down_m: -0.03, dyaw_rad: 0.02, attitude_yaw_rad: 0.0 };
     for _ in 0..20 {
         back.step(&m);
         cells.step(&m);

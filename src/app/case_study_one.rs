@@ -188,20 +188,13 @@ pub fn truth_path(s: &Scenario) -> Vec<TruthSample> {
                 let err = wrapped_delta(wanted, yaw, std::f64::consts::TAU);
                 yaw_rate = (err / dt).clamp(-s.max_yaw_rate_radps, s.max_yaw_rate_radps);
                 // Slow down in sharp turns and near the waypoint.
-                forward = (s.speed_mps * err.cos().max(0.0))
-                    .min(horizontal / dt)
-                    .max(0.05 * s.speed_mps);
+                forward = (s.speed_mps * err.cos().max(0.0)).min(horizontal / dt).max(0.05 * s.speed_mps);
             }
             let vz = (to.z / dt).clamp(-s.vertical_speed_mps, s.vertical_speed_mps);
             let yaw_mid = yaw + 0.5 * yaw_rate * dt;
             position += Vector3::new(forward * yaw_mid.cos(), forward * yaw_mid.sin(), vz) * dt;
             yaw = wrapped_delta(yaw + yaw_rate * dt, 0.0, std::f64::consts::TAU);
-            out.push(TruthSample {
-                position,
-                yaw,
-                body_velocity: Vector3::new(forward, 0.0, vz),
-                yaw_rate,
-            });
+            out.push(TruthSample { position, yaw, body_velocity: Vector3::new(forward, 0.0, vz), yaw_rate });
         }
     }
     out
@@ -209,18 +202,10 @@ pub fn truth_path(s: &Scenario) -> Vec<TruthSample> {
 
 /// The place (and so the template id) of a true pose.
 fn place_of(s: &Scenario, position: &Vector3<f64>, yaw: f64, grid: &PlaceGrid) -> u64 {
-    let ix = ((position.x - grid.origin.x) / s.place_size_xy_m)
-        .floor()
-        .clamp(0.0, grid.n[0] as f64 - 1.0) as u64;
-    let iy = ((position.y - grid.origin.y) / s.place_size_xy_m)
-        .floor()
-        .clamp(0.0, grid.n[1] as f64 - 1.0) as u64;
-    let iz = ((position.z - grid.origin.z) / s.place_size_z_m)
-        .floor()
-        .clamp(0.0, grid.n[2] as f64 - 1.0) as u64;
-    let sector = (yaw / HEADING_SECTOR_RAD)
-        .round()
-        .rem_euclid(HEADING_SECTORS as f64) as u64;
+    let ix = ((position.x - grid.origin.x) / s.place_size_xy_m).floor().clamp(0.0, grid.n[0] as f64 - 1.0) as u64;
+    let iy = ((position.y - grid.origin.y) / s.place_size_xy_m).floor().clamp(0.0, grid.n[1] as f64 - 1.0) as u64;
+    let iz = ((position.z - grid.origin.z) / s.place_size_z_m).floor().clamp(0.0, grid.n[2] as f64 - 1.0) as u64;
+    let sector = (yaw / HEADING_SECTOR_RAD).round().rem_euclid(HEADING_SECTORS as f64) as u64;
     ((sector * grid.n[2] + iz) * grid.n[1] + iy) * grid.n[0] + ix
 }
 
@@ -280,22 +265,13 @@ pub fn run(config: &Config, seed: u64, r: f64) -> anyhow::Result<(RunResult, Run
             } else {
                 place_of(s, &sample.position, sample.yaw, &grid)
             };
-            slam.add_view(ViewInput {
-                t_us,
-                template,
-                score: 1.0,
-            })?;
+            slam.add_view(ViewInput { t_us, template, score: 1.0 })?;
         }
         if i > 0 {
-            gyro_yaw +=
-                (sample.yaw_rate + s.yaw_rate_bias_radps + rate_noise.sample(&mut rng)) * dt;
+            gyro_yaw += (sample.yaw_rate + s.yaw_rate_bias_radps + rate_noise.sample(&mut rng)) * dt;
         }
         let v = sample.body_velocity
-            + Vector3::new(
-                speed_noise.sample(&mut rng),
-                speed_noise.sample(&mut rng),
-                speed_noise.sample(&mut rng),
-            );
+            + Vector3::new(speed_noise.sample(&mut rng), speed_noise.sample(&mut rng), speed_noise.sample(&mut rng));
         let out = slam.step(&OdometryInput {
             t_us,
             motion: BodyMotion::Velocity(v),
@@ -310,27 +286,16 @@ pub fn run(config: &Config, seed: u64, r: f64) -> anyhow::Result<(RunResult, Run
         }
         trace.t_s.push(i as f64 * dt);
         trace.truth.push(sample.position - start_position);
-        trace
-            .dead_reckoning
-            .push(out.odom_from_body.translation.vector);
+        trace.dead_reckoning.push(out.odom_from_body.translation.vector);
         trace.published.push(out.map_from_body.translation.vector);
     }
     let elapsed = started.elapsed().as_secs_f64();
     if let Some(map) = slam.experience_map() {
-        trace.experiences = map
-            .experiences()
-            .iter()
-            .map(|e| e.map_from_experience.translation.vector)
-            .collect();
+        trace.experiences = map.experiences().iter().map(|e| e.map_from_experience.translation.vector).collect();
     }
     let rmse = |est: &[Vector3<f64>]| {
         let n = est.len().max(1) as f64;
-        (est.iter()
-            .zip(&trace.truth)
-            .map(|(e, t)| (e - t).norm_squared())
-            .sum::<f64>()
-            / n)
-            .sqrt()
+        (est.iter().zip(&trace.truth).map(|(e, t)| (e - t).norm_squared()).sum::<f64>() / n).sqrt()
     };
     let final_error = |est: &[Vector3<f64>]| match (est.last(), trace.truth.last()) {
         (Some(e), Some(t)) => (e - t).norm(),
@@ -342,11 +307,7 @@ pub fn run(config: &Config, seed: u64, r: f64) -> anyhow::Result<(RunResult, Run
         seed,
         dr_ate_rmse_m: dr_ate,
         map_ate_rmse_m: map_ate,
-        ratio: if dr_ate > 0.0 {
-            map_ate / dr_ate
-        } else {
-            f64::NAN
-        },
+        ratio: if dr_ate > 0.0 { map_ate / dr_ate } else { f64::NAN },
         dr_final_error_m: final_error(&trace.dead_reckoning),
         map_final_error_m: final_error(&trace.published),
         loop_closures,
@@ -410,16 +371,10 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
     let spec = spec.trim();
     let bad = || format!("seeds `{spec}`: expected N, A-B or a,b,c");
     if spec.contains(',') {
-        return spec
-            .split(',')
-            .map(|s| s.trim().parse::<u64>().map_err(|_| bad()))
-            .collect();
+        return spec.split(',').map(|s| s.trim().parse::<u64>().map_err(|_| bad())).collect();
     }
     if let Some((a, b)) = spec.split_once('-') {
-        let (a, b): (u64, u64) = (
-            a.trim().parse().map_err(|_| bad())?,
-            b.trim().parse().map_err(|_| bad())?,
-        );
+        let (a, b): (u64, u64) = (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?);
         if a > b || b - a > 100_000 {
             return Err(bad());
         }

@@ -28,12 +28,7 @@ pub fn case_study_one(path: &Path, trace: &RunTrace, result: &RunResult) -> Resu
     let (xy, depth) = top.split_horizontally(900);
 
     // x–y: east to the right, north up.
-    let all = trace
-        .truth
-        .iter()
-        .chain(&trace.dead_reckoning)
-        .chain(&trace.published)
-        .chain(&trace.experiences);
+    let all = trace.truth.iter().chain(&trace.dead_reckoning).chain(&trace.published).chain(&trace.experiences);
     let (lo, hi) = bounds(all);
     let mut chart = ChartBuilder::on(&xy)
         .caption("plan view (east, north)", ("sans-serif", 18))
@@ -42,44 +37,24 @@ pub fn case_study_one(path: &Path, trace: &RunTrace, result: &RunResult) -> Resu
         .y_label_area_size(45)
         .build_cartesian_2d(lo.y..hi.y, lo.x..hi.x)
         .map_err(plot_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("east [m]")
-        .y_desc("north [m]")
-        .draw()
-        .map_err(plot_err)?;
+    chart.configure_mesh().x_desc("east [m]").y_desc("north [m]").draw().map_err(plot_err)?;
     for (series, color, label) in [
         (&trace.truth, TRUTH, "truth"),
         (&trace.dead_reckoning, DEAD_RECKONING, "dead reckoning"),
         (&trace.published, MAP, "Hippo 3D"),
     ] {
         chart
-            .draw_series(LineSeries::new(
-                series.iter().map(|p| (p.y, p.x)),
-                color.stroke_width(2),
-            ))
+            .draw_series(LineSeries::new(series.iter().map(|p| (p.y, p.x)), color.stroke_width(2)))
             .map_err(plot_err)?
             .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
-            });
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
     }
     chart
-        .draw_series(
-            trace
-                .experiences
-                .iter()
-                .map(|p| Circle::new((p.y, p.x), 2, EXPERIENCE.filled())),
-        )
+        .draw_series(trace.experiences.iter().map(|p| Circle::new((p.y, p.x), 2, EXPERIENCE.filled())))
         .map_err(plot_err)?
         .label("experiences")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, EXPERIENCE.filled()));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_err)?;
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_err)?;
 
     // Depth view: north against depth (down).
     let mut chart = ChartBuilder::on(&depth)
@@ -89,41 +64,19 @@ pub fn case_study_one(path: &Path, trace: &RunTrace, result: &RunResult) -> Resu
         .y_label_area_size(45)
         .build_cartesian_2d(lo.x..hi.x, hi.z..lo.z)
         .map_err(plot_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("north [m]")
-        .y_desc("depth from start [m]")
-        .draw()
-        .map_err(plot_err)?;
-    for (series, color) in [
-        (&trace.truth, TRUTH),
-        (&trace.dead_reckoning, DEAD_RECKONING),
-        (&trace.published, MAP),
-    ] {
+    chart.configure_mesh().x_desc("north [m]").y_desc("depth from start [m]").draw().map_err(plot_err)?;
+    for (series, color) in [(&trace.truth, TRUTH), (&trace.dead_reckoning, DEAD_RECKONING), (&trace.published, MAP)] {
         chart
-            .draw_series(LineSeries::new(
-                series.iter().map(|p| (p.x, p.z)),
-                color.stroke_width(2),
-            ))
+            .draw_series(LineSeries::new(series.iter().map(|p| (p.x, p.z)), color.stroke_width(2)))
             .map_err(plot_err)?;
     }
     chart
-        .draw_series(
-            trace
-                .experiences
-                .iter()
-                .map(|p| Circle::new((p.x, p.z), 2, EXPERIENCE.filled())),
-        )
+        .draw_series(trace.experiences.iter().map(|p| Circle::new((p.x, p.z), 2, EXPERIENCE.filled())))
         .map_err(plot_err)?;
 
     // Error over time.
     let error = |est: &[Vector3<f64>]| -> Vec<(f64, f64)> {
-        trace
-            .t_s
-            .iter()
-            .zip(est.iter().zip(&trace.truth))
-            .map(|(&t, (e, g))| (t, (e - g).norm()))
-            .collect()
+        trace.t_s.iter().zip(est.iter().zip(&trace.truth)).map(|(&t, (e, g))| (t, (e - g).norm())).collect()
     };
     let dr = error(&trace.dead_reckoning);
     let map = error(&trace.published);
@@ -136,34 +89,22 @@ pub fn case_study_one(path: &Path, trace: &RunTrace, result: &RunResult) -> Resu
         .y_label_area_size(45)
         .build_cartesian_2d(0.0..t_end, 0.0..e_max)
         .map_err(plot_err)?;
+    chart.configure_mesh().x_desc("time [s]").y_desc("error [m]").draw().map_err(plot_err)?;
     chart
-        .configure_mesh()
-        .x_desc("time [s]")
-        .y_desc("error [m]")
-        .draw()
-        .map_err(plot_err)?;
-    chart
-        .draw_series(trace.loop_closures_s.iter().map(|&t| {
-            PathElement::new(
-                vec![(t, 0.0), (t, e_max * 0.04)],
-                EXPERIENCE.stroke_width(1),
-            )
-        }))
+        .draw_series(
+            trace
+                .loop_closures_s
+                .iter()
+                .map(|&t| PathElement::new(vec![(t, 0.0), (t, e_max * 0.04)], EXPERIENCE.stroke_width(1))),
+        )
         .map_err(plot_err)?
         .label("loop closure")
-        .legend(|(x, y)| {
-            PathElement::new(
-                vec![(x + 10, y - 6), (x + 10, y + 6)],
-                EXPERIENCE.stroke_width(2),
-            )
-        });
+        .legend(|(x, y)| PathElement::new(vec![(x + 10, y - 6), (x + 10, y + 6)], EXPERIENCE.stroke_width(2)));
     chart
         .draw_series(LineSeries::new(dr, DEAD_RECKONING.stroke_width(2)))
         .map_err(plot_err)?
         .label("dead reckoning")
-        .legend(|(x, y)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], DEAD_RECKONING.stroke_width(3))
-        });
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], DEAD_RECKONING.stroke_width(3)));
     chart
         .draw_series(LineSeries::new(map, MAP.stroke_width(2)))
         .map_err(plot_err)?

@@ -150,12 +150,7 @@ impl ExperienceMap {
     /// `cell` from the experience's centre, in metres and radians, in the experience's frame. The pose-cell axes are
     /// the map's (the packet starts at the attitude's yaw and integrates the same odometry); with a single yaw cell
     /// the network holds no heading, and the heading stays `body_yaw_rad`, the yaw published so far.
-    pub fn body_in_experience(
-        &self,
-        id: usize,
-        cell: CellCoord,
-        body_yaw_rad: f64,
-    ) -> Isometry3<f64> {
+    pub fn body_in_experience(&self, id: usize, cell: CellCoord, body_yaw_rad: f64) -> Isometry3<f64> {
         let e = &self.experiences[id];
         let [xy, z, yaw_cell] = self.cell_size;
         let d_map = Vector3::new(
@@ -164,8 +159,7 @@ impl ExperienceMap {
             wrapped_delta(cell.z, e.cell.z, self.dims[2] as f64) * z,
         );
         let experience_yaw = yaw_of(&e.map_from_experience.rotation);
-        let d_experience =
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -experience_yaw) * d_map;
+        let d_experience = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -experience_yaw) * d_map;
         let dyaw = if self.dims[3] == 1 {
             body_yaw_rad - experience_yaw
         } else {
@@ -185,9 +179,7 @@ impl ExperienceMap {
         current_from_body: &Isometry3<f64>,
         t_us: u64,
     ) -> MapChange {
-        let body_yaw = yaw_of(
-            &(self.experiences[self.current].map_from_experience * current_from_body).rotation,
-        );
+        let body_yaw = yaw_of(&(self.experiences[self.current].map_from_experience * current_from_body).rotation);
         let cur = &self.experiences[self.current];
         let d_current = self.cell_distance(cell, cur.cell);
         let view_changed = view != cur.view;
@@ -215,16 +207,11 @@ impl ExperienceMap {
                 let new_link = if linked {
                     None
                 } else {
-                    let from_to =
-                        current_from_body * self.body_in_experience(id, cell, body_yaw).inverse();
+                    let from_to = current_from_body * self.body_in_experience(id, cell, body_yaw).inverse();
                     Some(self.close_loop(from, id, from_to, t_us))
                 };
                 self.current = id;
-                MapChange::Moved {
-                    from,
-                    to: id,
-                    new_link,
-                }
+                MapChange::Moved { from, to: id, new_link }
             }
             _ => {
                 let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us);
@@ -246,12 +233,7 @@ impl ExperienceMap {
         t_us: u64,
     ) -> (usize, usize) {
         let pose = self.experiences[from].map_from_experience * from_to;
-        let id = self.push_experience(
-            level_pose(pose.translation.vector, yaw_of(&pose.rotation)),
-            cell,
-            view,
-            t_us,
-        );
+        let id = self.push_experience(level_pose(pose.translation.vector, yaw_of(&pose.rotation)), cell, view, t_us);
         let link = self.push_link(from, id, from_to, false, t_us);
         (id, link)
     }
@@ -259,13 +241,7 @@ impl ExperienceMap {
     /// Links `from` to the existing experience `to` (a loop closure) and starts a correction; returns the link's id.
     /// # Panics
     /// If either is not an experience of this map.
-    pub fn close_loop(
-        &mut self,
-        from: usize,
-        to: usize,
-        from_to: Isometry3<f64>,
-        t_us: u64,
-    ) -> usize {
+    pub fn close_loop(&mut self, from: usize, to: usize, from_to: Isometry3<f64>, t_us: u64) -> usize {
         let link = self.push_link(from, to, from_to, true, t_us);
         self.correcting = true;
         link
@@ -281,9 +257,7 @@ impl ExperienceMap {
         for sweep in 0..self.params.max_sweeps_per_step {
             let (moved_m, turned_rad) = self.sweep();
             last_move = moved_m;
-            if moved_m < self.params.correction_tolerance_m
-                && turned_rad < self.params.correction_tolerance_rad
-            {
+            if moved_m < self.params.correction_tolerance_m && turned_rad < self.params.correction_tolerance_rad {
                 self.correcting = false;
                 return (sweep + 1, last_move);
             }
@@ -318,11 +292,7 @@ impl ExperienceMap {
                 add(self.experiences[link.to].map_from_experience * link.from_to.inverse());
             }
             let t = sum / n;
-            let yaw = if sin_sum.hypot(cos_sum) < 1e-12 {
-                own_yaw
-            } else {
-                sin_sum.atan2(cos_sum)
-            };
+            let yaw = if sin_sum.hypot(cos_sum) < 1e-12 { own_yaw } else { sin_sum.atan2(cos_sum) };
             max_move = max_move.max((t - own.translation.vector).norm());
             max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());
             self.experiences[i].map_from_experience = level_pose(t, yaw);
@@ -330,13 +300,7 @@ impl ExperienceMap {
         (max_move, max_turn)
     }
 
-    fn push_experience(
-        &mut self,
-        pose: Isometry3<f64>,
-        cell: CellCoord,
-        view: Option<usize>,
-        t_us: u64,
-    ) -> usize {
+    fn push_experience(&mut self, pose: Isometry3<f64>, cell: CellCoord, view: Option<usize>, t_us: u64) -> usize {
         let id = self.experiences.len();
         self.experiences.push(Experience {
             map_from_experience: pose,
@@ -352,22 +316,9 @@ impl ExperienceMap {
         id
     }
 
-    fn push_link(
-        &mut self,
-        from: usize,
-        to: usize,
-        from_to: Isometry3<f64>,
-        loop_closure: bool,
-        t_us: u64,
-    ) -> usize {
+    fn push_link(&mut self, from: usize, to: usize, from_to: Isometry3<f64>, loop_closure: bool, t_us: u64) -> usize {
         let id = self.links.len();
-        self.links.push(Link {
-            from,
-            to,
-            from_to,
-            loop_closure,
-            t_us,
-        });
+        self.links.push(Link { from, to, from_to, loop_closure, t_us });
         self.experiences[from].links_out.push(id);
         self.experiences[to].links_in.push(id);
         id
@@ -382,9 +333,7 @@ pub fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
 
 /// Circular mean of angles (radians): the angle of the sum of their unit vectors. `None` when they cancel.
 pub fn circular_mean(angles: &[f64]) -> Option<f64> {
-    let (s, c) = angles
-        .iter()
-        .fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
+    let (s, c) = angles.iter().fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
     if s.hypot(c) < 1e-12 {
         None
     } else {
@@ -400,8 +349,5 @@ pub fn mean_yaw(orientations: &[UnitQuaternion<f64>]) -> Option<f64> {
 
 /// A pose with position `t` and a rotation of `yaw` about the down axis.
 pub fn level_pose(t: Vector3<f64>, yaw: f64) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(t),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
-    )
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
 }

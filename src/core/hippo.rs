@@ -231,10 +231,7 @@ impl Hippo3d {
         }
         if let Some(prev) = self.last_view_t_us {
             if view.t_us < prev {
-                return Err(InputError::OutOfOrder {
-                    previous_us: prev,
-                    now_us: view.t_us,
-                });
+                return Err(InputError::OutOfOrder { previous_us: prev, now_us: view.t_us });
             }
         }
         self.last_view_t_us = Some(view.t_us);
@@ -255,9 +252,7 @@ impl Hippo3d {
         // The motion since the previous sample.
         let dt_s = (input.t_us - prev.t_us) as f64 * 1e-6;
         let body_m = match input.motion {
-            BodyMotion::Velocity(v) => {
-                v * dt_s.min(self.params.odometry.max_integration_interval_s)
-            }
+            BodyMotion::Velocity(v) => v * dt_s.min(self.params.odometry.max_integration_interval_s),
             BodyMotion::Delta(d) => d,
         };
         let ned_from_body_mid = prev.ned_from_body.slerp(&input.ned_from_body, 0.5);
@@ -276,14 +271,9 @@ impl Hippo3d {
         // Views: learning and injection.
         let mut views = Vec::with_capacity(self.pending_views.len());
         for view in std::mem::take(&mut self.pending_views) {
-            let activation =
-                self.view_cells
-                    .observe(view.template, view.score, &mut self.pose_cells);
+            let activation = self.view_cells.observe(view.template, view.score, &mut self.pose_cells);
             if activation.is_new {
-                events.push(MapEvent::NewViewCell {
-                    cell: activation.cell,
-                    template: view.template,
-                });
+                events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             }
             let streak = match self.view_streak {
                 Some((cell, n)) if cell == activation.cell => n + 1,
@@ -313,33 +303,22 @@ impl Hippo3d {
             depth_m: input.depth_m,
             position,
             odom_at_experience: prev.odom_at_experience,
-            distance_since_closure_m: prev.distance_since_closure_m
-                + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+            distance_since_closure_m: prev.distance_since_closure_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
             closure_t_us: prev.closure_t_us,
         };
-        let map = self
-            .map
-            .as_mut()
-            .expect("the map exists once odometry has started");
+        let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
         match map.update(centre, self.active_view, &current_from_body, input.t_us) {
             MapChange::None => {}
             MapChange::Created { id, link } => {
                 state.odom_at_experience = odom_now;
-                events.push(MapEvent::NewExperience {
-                    id,
-                    view: self.active_view,
-                });
-                events.push(MapEvent::NewLink {
-                    from: map.links()[link].from,
-                    to: id,
-                });
+                events.push(MapEvent::NewExperience { id, view: self.active_view });
+                events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
             }
             MapChange::Moved { from, to, new_link } => {
                 // The body is where the pose cells put it relative to the recognised experience.
-                let body_in_experience =
-                    map.body_in_experience(to, centre, yaw_of(&published_before.rotation));
+                let body_in_experience = map.body_in_experience(to, centre, yaw_of(&published_before.rotation));
                 state.odom_at_experience = odom_now * body_in_experience.inverse();
                 if new_link.is_some() {
                     events.push(MapEvent::NewLink { from, to });
@@ -347,8 +326,7 @@ impl Hippo3d {
                     events.push(MapEvent::LoopClosure {
                         from,
                         to,
-                        jump_m: (after.translation.vector - published_before.translation.vector)
-                            .norm(),
+                        jump_m: (after.translation.vector - published_before.translation.vector).norm(),
                     });
                     state.distance_since_closure_m = 0.0;
                     state.closure_t_us = input.t_us;
@@ -376,11 +354,7 @@ impl Hippo3d {
         self.map = Some(ExperienceMap::new(
             &self.params.experience_map,
             self.pose_cells.dims(),
-            [
-                pc.cell_size_xy_m,
-                pc.cell_size_z_m,
-                std::f64::consts::TAU / pc.n_yaw as f64,
-            ],
+            [pc.cell_size_xy_m, pc.cell_size_z_m, std::f64::consts::TAU / pc.n_yaw as f64],
             odom_now,
             centre,
             self.active_view,
@@ -398,10 +372,7 @@ impl Hippo3d {
         let output = self.publish(
             &state,
             input,
-            vec![MapEvent::NewExperience {
-                id: 0,
-                view: self.active_view,
-            }],
+            vec![MapEvent::NewExperience { id: 0, view: self.active_view }],
             Vec::new(),
             centre,
         );
@@ -417,26 +388,19 @@ impl Hippo3d {
         views: Vec<ViewActivation>,
         centre: CellCoord,
     ) -> StepOutput {
-        let map = self
-            .map
-            .as_ref()
-            .expect("the map exists once odometry has started");
+        let map = self.map.as_ref().expect("the map exists once odometry has started");
         let yaw_att = yaw_of(&input.ned_from_body);
         let odom_now = level_pose(state.position, yaw_att);
-        let level = map.current_experience().map_from_experience
-            * (state.odom_at_experience.inverse() * odom_now);
+        let level = map.current_experience().map_from_experience * (state.odom_at_experience.inverse() * odom_now);
         // Replace the attitude's yaw by the map's, keep its roll and pitch.
-        let tilt =
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
         let map_from_body = Isometry3::from_parts(level.translation, level.rotation * tilt);
         let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
         let u = &self.params.uncertainty;
         let elapsed_s = input.t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
         let position_sigma_m =
-            (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s)
-                .min(u.max_m);
-        let yaw_sigma_rad =
-            (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
+            (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s).min(u.max_m);
+        let yaw_sigma_rad = (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
         StepOutput {
             t_us: input.t_us,
             map_from_body,
@@ -468,10 +432,7 @@ impl Hippo3d {
         }
         if let Some(prev) = &self.odometry {
             if input.t_us <= prev.t_us {
-                return Err(InputError::OutOfOrder {
-                    previous_us: prev.t_us,
-                    now_us: input.t_us,
-                });
+                return Err(InputError::OutOfOrder { previous_us: prev.t_us, now_us: input.t_us });
             }
             let dt_s = (input.t_us - prev.t_us) as f64 * 1e-6;
             let speed = match input.motion {
@@ -480,10 +441,7 @@ impl Hippo3d {
             };
             let limit = self.params.odometry.max_speed_mps;
             if speed > limit {
-                return Err(InputError::AbsurdSpeed {
-                    speed_mps: speed,
-                    limit_mps: limit,
-                });
+                return Err(InputError::AbsurdSpeed { speed_mps: speed, limit_mps: limit });
             }
         }
         Ok(())

@@ -190,14 +190,7 @@ pub struct UncertaintyParams {
 
 impl Default for UncertaintyParams {
     fn default() -> Self {
-        Self {
-            base_m: 0.2,
-            per_metre: 0.02,
-            per_second: 0.0,
-            max_m: 50.0,
-            yaw_base_rad: 0.02,
-            yaw_per_second: 0.0005,
-        }
+        Self { base_m: 0.2, per_metre: 0.02, per_second: 0.0, max_m: 50.0, yaw_base_rad: 0.02, yaw_per_second: 0.0005 }
     }
 }
 
@@ -213,10 +206,7 @@ pub struct OdometryParams {
 
 impl Default for OdometryParams {
     fn default() -> Self {
-        Self {
-            max_integration_interval_s: 1.0,
-            max_speed_mps: 5.0,
-        }
+        Self { max_integration_interval_s: 1.0, max_speed_mps: 5.0 }
     }
 }
 
@@ -237,12 +227,7 @@ impl Params {
             ("pose_cells.n_z", p.n_z),
             ("pose_cells.n_yaw", p.n_yaw),
         ] {
-            check(
-                key,
-                n as f64,
-                (1..=255).contains(&n),
-                "must be 1 ..= 255 cells",
-            )?;
+            check(key, n as f64, (1..=255).contains(&n), "must be 1 ..= 255 cells")?;
         }
         check(
             "pose_cells.n_x*n_y*n_z*n_yaw",
@@ -252,40 +237,17 @@ impl Params {
         )?;
         positive("pose_cells.cell_size_xy_m", p.cell_size_xy_m)?;
         positive("pose_cells.cell_size_z_m", p.cell_size_z_m)?;
-        for (key, taps) in [
-            ("pose_cells.excite_taps", p.excite_taps),
-            ("pose_cells.inhibit_taps", p.inhibit_taps),
-        ] {
-            check(
-                key,
-                taps as f64,
-                taps % 2 == 1 && taps <= 31,
-                "must be odd and at most 31",
-            )?;
+        for (key, taps) in [("pose_cells.excite_taps", p.excite_taps), ("pose_cells.inhibit_taps", p.inhibit_taps)] {
+            check(key, taps as f64, taps % 2 == 1 && taps <= 31, "must be odd and at most 31")?;
         }
         positive("pose_cells.excite_sigma_cells", p.excite_sigma_cells)?;
         positive("pose_cells.inhibit_sigma_cells", p.inhibit_sigma_cells)?;
         let w = p.inhibit_weight;
-        check(
-            "pose_cells.inhibit_weight",
-            w,
-            (0.0..1.0).contains(&w),
-            "must be in [0, 1)",
-        )?;
+        check("pose_cells.inhibit_weight", w, (0.0..1.0).contains(&w), "must be in [0, 1)")?;
         let g = p.global_inhibition;
-        check(
-            "pose_cells.global_inhibition",
-            g,
-            (0.0..1.0).contains(&g),
-            "must be in [0, 1)",
-        )?;
+        check("pose_cells.global_inhibition", g, (0.0..1.0).contains(&g), "must be in [0, 1)")?;
         let hw = p.decode_half_window_cells;
-        check(
-            "pose_cells.decode_half_window_cells",
-            hw as f64,
-            hw <= 20,
-            "must be at most 20",
-        )?;
+        check("pose_cells.decode_half_window_cells", hw as f64, hw <= 20, "must be at most 20")?;
 
         let v = &self.view_cells;
         positive("view_cells.init_energy", v.init_energy)?;
@@ -298,60 +260,23 @@ impl Params {
         )?;
         non_negative("view_cells.hebbian_rate", v.hebbian_rate)?;
         let n = v.max_link_entries;
-        check(
-            "view_cells.max_link_entries",
-            n as f64,
-            (1..=65_536).contains(&n),
-            "must be 1 ..= 65536",
-        )?;
+        check("view_cells.max_link_entries", n as f64, (1..=65_536).contains(&n), "must be 1 ..= 65536")?;
         let a = v.link_min_activity;
-        check(
-            "view_cells.link_min_activity",
-            a,
-            (0.0..1.0).contains(&a),
-            "must be in [0, 1)",
-        )?;
+        check("view_cells.link_min_activity", a, (0.0..1.0).contains(&a), "must be in [0, 1)")?;
         non_negative("view_cells.active_decay", v.active_decay)?;
         non_negative("view_cells.global_decay", v.global_decay)?;
         let s = v.min_score;
-        check(
-            "view_cells.min_score",
-            s,
-            (0.0..=1.0).contains(&s),
-            "must be in [0, 1]",
-        )?;
+        check("view_cells.min_score", s, (0.0..=1.0).contains(&s), "must be in [0, 1]")?;
 
         let e = &self.experience_map;
-        positive(
-            "experience_map.create_threshold_cells",
-            e.create_threshold_cells,
-        )?;
-        positive(
-            "experience_map.match_threshold_cells",
-            e.match_threshold_cells,
-        )?;
+        positive("experience_map.create_threshold_cells", e.create_threshold_cells)?;
+        positive("experience_map.match_threshold_cells", e.match_threshold_cells)?;
         let c = e.view_confirmations;
-        check(
-            "experience_map.view_confirmations",
-            c as f64,
-            (1..=100).contains(&c),
-            "must be 1 ..= 100",
-        )?;
+        check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let s = e.max_sweeps_per_step;
-        check(
-            "experience_map.max_sweeps_per_step",
-            s as f64,
-            s <= 10_000,
-            "must be at most 10000",
-        )?;
-        positive(
-            "experience_map.correction_tolerance_m",
-            e.correction_tolerance_m,
-        )?;
-        positive(
-            "experience_map.correction_tolerance_rad",
-            e.correction_tolerance_rad,
-        )?;
+        check("experience_map.max_sweeps_per_step", s as f64, s <= 10_000, "must be at most 10000")?;
+        positive("experience_map.correction_tolerance_m", e.correction_tolerance_m)?;
+        positive("experience_map.correction_tolerance_rad", e.correction_tolerance_rad)?;
 
         let u = &self.uncertainty;
         positive("uncertainty.base_m", u.base_m)?;
@@ -367,10 +292,7 @@ impl Params {
         non_negative("uncertainty.yaw_per_second", u.yaw_per_second)?;
 
         let o = &self.odometry;
-        positive(
-            "odometry.max_integration_interval_s",
-            o.max_integration_interval_s,
-        )?;
+        positive("odometry.max_integration_interval_s", o.max_integration_interval_s)?;
         positive("odometry.max_speed_mps", o.max_speed_mps)?;
         Ok(())
     }
@@ -380,11 +302,7 @@ fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Resul
     if ok && value.is_finite() {
         Ok(())
     } else {
-        Err(ParamsError::OutOfRange {
-            key,
-            value: value.to_string(),
-            reason,
-        })
+        Err(ParamsError::OutOfRange { key, value: value.to_string(), reason })
     }
 }
 

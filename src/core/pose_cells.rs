@@ -36,12 +36,7 @@ impl CellCoord {
     }
 
     fn from_array(a: [f64; AXES]) -> Self {
-        Self {
-            x: a[0],
-            y: a[1],
-            z: a[2],
-            yaw: a[3],
-        }
+        Self { x: a[0], y: a[1], z: a[2], yaw: a[3] }
     }
 }
 
@@ -69,10 +64,7 @@ struct Support {
 
 impl Support {
     fn empty(dims: [usize; AXES]) -> Self {
-        Self {
-            mask: dims.map(|n| vec![false; n]),
-            list: Default::default(),
-        }
+        Self { mask: dims.map(|n| vec![false; n]), list: Default::default() }
     }
 
     fn clear(&mut self) {
@@ -90,13 +82,7 @@ impl Support {
     fn finish(&mut self) {
         for a in 0..AXES {
             self.list[a].clear();
-            self.list[a].extend(
-                self.mask[a]
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &m)| m)
-                    .map(|(i, _)| i as u16),
-            );
+            self.list[a].extend(self.mask[a].iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| i as u16));
         }
     }
 
@@ -114,13 +100,9 @@ struct Kernel {
 impl Kernel {
     fn gaussian(taps: usize, sigma: f64) -> Self {
         let r = (taps / 2) as i64;
-        let raw: Vec<f64> = (-r..=r)
-            .map(|j| (-(j as f64).powi(2) / (2.0 * sigma * sigma)).exp())
-            .collect();
+        let raw: Vec<f64> = (-r..=r).map(|j| (-(j as f64).powi(2) / (2.0 * sigma * sigma)).exp()).collect();
         let total: f64 = raw.iter().sum();
-        Self {
-            weights: raw.iter().map(|w| (w / total) as f32).collect(),
-        }
+        Self { weights: raw.iter().map(|w| (w / total) as f32).collect() }
     }
 
     fn radius(&self) -> usize {
@@ -183,13 +165,9 @@ impl PoseCells {
     pub fn reset(&mut self, centre: CellCoord) {
         clear_region(&mut self.activity, &self.support, self.strides);
         self.support.clear();
-        let c = centre
-            .as_array()
-            .map(|v| if v.is_finite() { v } else { 0.0 });
+        let c = centre.as_array().map(|v| if v.is_finite() { v } else { 0.0 });
         let frac = c.map(|v| v - v.round());
-        self.phase_xy
-            .iter_mut()
-            .for_each(|p| *p = [frac[0], frac[1]]);
+        self.phase_xy.iter_mut().for_each(|p| *p = [frac[0], frac[1]]);
         self.phase_z = frac[2];
         self.phase_yaw = frac[3];
         let mut index = 0;
@@ -291,121 +269,81 @@ impl PoseCells {
         // with a map from box index to network index per axis. Every cell the step can make non-zero is in it.
         let re = self.excite.radius();
         let lists: [Vec<u16>; AXES] = std::array::from_fn(|a| {
-            dilate(&self.support.mask[a], re)
-                .iter()
-                .enumerate()
-                .filter(|(_, &m)| m)
-                .map(|(i, _)| i as u16)
-                .collect()
+            dilate(&self.support.mask[a], re).iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| i as u16).collect()
         });
         let shape: [usize; AXES] = std::array::from_fn(|a| lists[a].len());
         let total: usize = shape.iter().product();
-        let box_strides = [
-            1,
-            shape[0],
-            shape[0] * shape[1],
-            shape[0] * shape[1] * shape[2],
-        ];
+        let box_strides = [1, shape[0], shape[0] * shape[1], shape[0] * shape[1] * shape[2]];
         for buf in [&mut self.box_a, &mut self.box_b, &mut self.box_c] {
             buf.clear();
             buf.resize(total, 0.0);
         }
 
         // Gather the activity into the box.
-        for_each_box_cell(&lists, strides, |local, global| {
-            self.box_a[local] = self.activity[global]
-        });
+        for_each_box_cell(&lists, strides, |local, global| self.box_a[local] = self.activity[global]);
 
         // Excitation, then inhibition of the excited activity: four wrapped 1-D convolutions each.
         let excite_taps = TapTable::new(&lists, dims, self.excite.radius());
         let inhibit_taps = TapTable::new(&lists, dims, self.inhibit.radius());
         let (a, b, c) = (&mut self.box_a, &mut self.box_b, &mut self.box_c);
-        convolve_box(
-            a,
-            b,
-            shape,
-            box_strides,
-            0,
-            &self.excite.weights,
-            &excite_taps,
-        );
-        convolve_box(
-            b,
-            a,
-            shape,
-            box_strides,
-            1,
-            &self.excite.weights,
-            &excite_taps,
-        );
-        convolve_box(
-            a,
-            b,
-            shape,
-            box_strides,
-            2,
-            &self.excite.weights,
-            &excite_taps,
-        );
-        convolve_box(
-            b,
-            a,
-            shape,
-            box_strides,
-            3,
-            &self.excite.weights,
-            &excite_taps,
-        );
-        // e is in a.
-        convolve_box(
-            a,
-            b,
-            shape,
-            box_strides,
-            0,
-            &self.inhibit.weights,
-            &inhibit_taps,
-        );
-        convolve_box(
-            b,
-            c,
-            shape,
-            box_strides,
-            1,
-            &self.inhibit.weights,
-            &inhibit_taps,
-        );
-        convolve_box(
-            c,
-            b,
-            shape,
-            box_strides,
-            2,
-            &self.inhibit.weights,
-            &inhibit_taps,
-        );
-        convolve_box(
-            b,
-            c,
-            shape,
-            box_strides,
-            3,
-            &self.inhibit.weights,
-            &inhibit_taps,
-        );
-        // The inhibition I is in c: v = e − w·I, global inhibition relative to max(v), clamp, normalise.
+        // Box-local index lists: `all` per axis, and the support (where the input is non-zero).
+        let all: [Vec<u16>; AXES] = shape.map(|n| (0..n as u16).collect());
+        let support_local: [Vec<u16>; AXES] = std::array::from_fn(|ax| {
+            (0..shape[ax] as u16).filter(|&i| self.support.mask[ax][lists[ax][i as usize] as usize]).collect()
+        });
+
+        // Excitation: each pass spreads along its own axis only, so a pass need only visit the lines whose other
+        // coordinates are where its input can be non-zero. a (p) → b → a → b → a (e).
+        let ex = &self.excite.weights;
+        let mut lines = support_local;
+        for axis in 0..AXES {
+            lines[axis] = all[axis].clone();
+            let (src, dst) = if axis % 2 == 0 { (&*a, &mut *b) } else { (&*b, &mut *a) };
+            convolve_lines(src, dst, shape, box_strides, axis, ex, &excite_taps, &lines);
+        }
+
+        // A cell can survive global inhibition only where e > g·(1 − w)·max(e) (there v ≤ e and max(v) ≥
+        // (1 − w)·max(e)); the inhibition is needed only on the sub-box of such cells.
         let w = self.params.inhibit_weight as f32;
+        let g_rel = self.params.global_inhibition as f32;
+        let e_max = a.iter().fold(0.0f32, |m, &v| m.max(v));
+        let floor = g_rel * (1.0 - w) * e_max;
+        let mut keep: [Vec<bool>; AXES] = shape.map(|n| vec![false; n]);
+        for_each_local(&all, box_strides, |i, c4| {
+            if a[i] > floor {
+                for ax in 0..AXES {
+                    keep[ax][c4[ax]] = true;
+                }
+            }
+        });
+        let kept: [Vec<u16>; AXES] =
+            std::array::from_fn(|ax| keep[ax].iter().enumerate().filter(|(_, &k)| k).map(|(i, _)| i as u16).collect());
+
+        // Inhibition of e on the kept sub-box: a (e) → b → c → b → c (I).
+        let inh = &self.inhibit.weights;
+        let mut lines = all.clone();
+        lines[0] = kept[0].clone();
+        convolve_lines(a, b, shape, box_strides, 0, inh, &inhibit_taps, &lines);
+        lines[1] = kept[1].clone();
+        convolve_lines(b, c, shape, box_strides, 1, inh, &inhibit_taps, &lines);
+        lines[2] = kept[2].clone();
+        convolve_lines(c, b, shape, box_strides, 2, inh, &inhibit_taps, &lines);
+        lines[3] = kept[3].clone();
+        convolve_lines(b, c, shape, box_strides, 3, inh, &inhibit_taps, &lines);
+
+        // v = e − w·I, global inhibition relative to max(v), clamp at zero, normalise; on the kept sub-box (every
+        // other cell is zero after the clamp).
         let mut v_max = f32::MIN;
-        for (e, i) in a.iter_mut().zip(c.iter()) {
-            *e -= w * i;
-            v_max = v_max.max(*e);
-        }
-        let g = self.params.global_inhibition as f32 * v_max.max(0.0);
+        for_each_local(&kept, box_strides, |i, _| {
+            a[i] -= w * c[i];
+            v_max = v_max.max(a[i]);
+        });
+        let g = g_rel * v_max.max(0.0);
         let mut sum = 0.0f64;
-        for v in a.iter_mut() {
-            *v = (*v - g).max(0.0);
-            sum += *v as f64;
-        }
+        for_each_local(&kept, box_strides, |i, _| {
+            a[i] = (a[i] - g).max(0.0);
+            sum += a[i] as f64;
+        });
         if !(sum > 0.0 && sum.is_finite()) {
             // Cannot happen for finite input (max(v) > 0 whenever a cell is positive); recover to one cell rather
             // than carry a non-finite or empty network.
@@ -415,20 +353,21 @@ impl PoseCells {
         }
         let inv = (1.0 / sum) as f32;
 
-        // Scatter back: clear the old support, write the box, record the new support.
+        // Scatter back: clear the old support, write the kept sub-box, record the new support.
         clear_region(&mut self.activity, &self.support, strides);
         let mut support = Support::empty(dims);
         let activity = &mut self.activity;
         let local = &self.box_a;
-        for_each_box_cell(&lists, strides, |l, global| {
-            let v = local[l] * inv;
+        for_each_local(&kept, box_strides, |i, c4| {
+            let v = local[i] * inv;
             if v > 0.0 {
-                activity[global] = v;
-                let mut rest = global;
-                for a in (0..AXES).rev() {
-                    support.mask[a][rest / strides[a]] = true;
-                    rest %= strides[a];
+                let mut global = 0;
+                for ax in 0..AXES {
+                    let g = lists[ax][c4[ax]] as usize;
+                    support.mask[ax][g] = true;
+                    global += g * strides[ax];
                 }
+                activity[global] = v;
             }
         });
         support.finish();
@@ -460,19 +399,12 @@ impl PoseCells {
         // a whole moves by the activity-weighted mean of the layers' shifts, which is shorter than the odometry by
         // Σ m_k cos(ψ_k − ψ̄) (m_k the layer's share of the activity, ψ̄ their circular mean); the shifts are
         // lengthened by that factor so the packet travels exactly the odometry's distance.
-        let scale = if dims[3] == 1 {
-            1.0
-        } else {
-            1.0 / self.heading_spread_factor(yaw_cell_rad)
-        };
+        let scale = if dims[3] == 1 { 1.0 } else { 1.0 / self.heading_spread_factor(yaw_cell_rad) };
         let (fwd, right) = (fwd * scale, right * scale);
         let mut rolls_xy = vec![(0i64, 0i64); dims[3]];
         for (k, phase) in self.phase_xy.iter_mut().enumerate() {
-            let heading = if dims[3] == 1 {
-                motion.attitude_yaw_rad
-            } else {
-                (k as f64 + self.phase_yaw) * yaw_cell_rad
-            };
+            let heading =
+                if dims[3] == 1 { motion.attitude_yaw_rad } else { (k as f64 + self.phase_yaw) * yaw_cell_rad };
             let (s, c) = heading.sin_cos();
             phase[0] += (c * fwd - s * right) / cell_xy;
             phase[1] += (s * fwd + c * right) / cell_xy;
@@ -539,9 +471,8 @@ impl PoseCells {
             }
             mass.push(((k as f64 + self.phase_yaw) * yaw_cell_rad, m));
         }
-        let (s, c, total) = mass.iter().fold((0.0, 0.0, 0.0), |(s, c, t), &(psi, m)| {
-            (s + m * psi.sin(), c + m * psi.cos(), t + m)
-        });
+        let (s, c, total) =
+            mass.iter().fold((0.0, 0.0, 0.0), |(s, c, t), &(psi, m)| (s + m * psi.sin(), c + m * psi.cos(), t + m));
         if total <= 0.0 {
             return 1.0;
         }
@@ -561,51 +492,60 @@ impl PoseCells {
         let (imax, _) = self.max_cell();
         let peak = self.coords(imax);
         let hw = self.params.decode_half_window_cells;
-        let windows: [Vec<usize>; AXES] =
-            std::array::from_fn(|a| window(peak[a], hw, self.dims[a]));
-        let tau = std::f64::consts::TAU;
-        let mut sums = [[0.0f64; 2]; AXES];
-        for &k in &windows[3] {
-            let [px, py] = self.phase_xy[k];
-            for &zi in &windows[2] {
-                for &yi in &windows[1] {
-                    for &xi in &windows[0] {
+        let windows: [Vec<usize>; AXES] = std::array::from_fn(|a| window(peak[a], hw, self.dims[a]));
+        // Marginals of the window: x and y per yaw layer (each layer carries its own phase), z and yaw.
+        let (wx, wy) = (windows[0].len(), windows[1].len());
+        let mut mx = vec![0.0f64; windows[3].len() * wx];
+        let mut my = vec![0.0f64; windows[3].len() * wy];
+        let mut mz = vec![0.0f64; windows[2].len()];
+        let mut mw = vec![0.0f64; windows[3].len()];
+        for (kl, &k) in windows[3].iter().enumerate() {
+            for (zl, &zi) in windows[2].iter().enumerate() {
+                for (yl, &yi) in windows[1].iter().enumerate() {
+                    for (xl, &xi) in windows[0].iter().enumerate() {
                         let v = self.activity[self.index(xi, yi, zi, k)] as f64;
-                        if v == 0.0 {
-                            continue;
-                        }
-                        let pos = [
-                            xi as f64 + px,
-                            yi as f64 + py,
-                            zi as f64 + self.phase_z,
-                            k as f64 + self.phase_yaw,
-                        ];
-                        for a in 0..AXES {
-                            let (s, c) = (tau * pos[a] / self.dims[a] as f64).sin_cos();
-                            sums[a][0] += v * s;
-                            sums[a][1] += v * c;
-                        }
+                        mx[kl * wx + xl] += v;
+                        my[kl * wy + yl] += v;
+                        mz[zl] += v;
+                        mw[kl] += v;
                     }
                 }
             }
         }
-        CellCoord::from_array(std::array::from_fn(|a| {
-            if self.dims[a] == 1 {
+        let tau = std::f64::consts::TAU;
+        let circular = |entries: &mut dyn Iterator<Item = (f64, f64)>, n: usize| -> f64 {
+            if n == 1 {
                 return 0.0; // a single cell holds no coordinate
             }
-            let n = self.dims[a] as f64;
-            let angle = sums[a][0].atan2(sums[a][1]);
-            (angle / tau * n).rem_euclid(n)
-        }))
+            let (s, c) = entries.fold((0.0, 0.0), |(s, c), (pos, m)| {
+                let (sin, cos) = (tau * pos / n as f64).sin_cos();
+                (s + m * sin, c + m * cos)
+            });
+            (s.atan2(c) / tau * n as f64).rem_euclid(n as f64)
+        };
+        let layers = &windows[3];
+        let (mx, my) = (&mx, &my);
+        let x = circular(
+            &mut layers.iter().enumerate().flat_map(|(kl, &k)| {
+                windows[0].iter().enumerate().map(move |(xl, &xi)| (xi as f64 + self.phase_xy[k][0], mx[kl * wx + xl]))
+            }),
+            self.dims[0],
+        );
+        let y = circular(
+            &mut layers.iter().enumerate().flat_map(|(kl, &k)| {
+                windows[1].iter().enumerate().map(move |(yl, &yi)| (yi as f64 + self.phase_xy[k][1], my[kl * wy + yl]))
+            }),
+            self.dims[1],
+        );
+        let z = circular(&mut windows[2].iter().zip(&mz).map(|(&zi, &m)| (zi as f64 + self.phase_z, m)), self.dims[2]);
+        let yaw = circular(&mut layers.iter().zip(&mw).map(|(&k, &m)| (k as f64 + self.phase_yaw, m)), self.dims[3]);
+        CellCoord { x, y, z, yaw }
     }
 
     /// Wrapped 4-D distance between two points of the network, cells.
     pub fn distance(&self, a: CellCoord, b: CellCoord) -> f64 {
         let (a, b) = (a.as_array(), b.as_array());
-        (0..AXES)
-            .map(|i| wrapped_delta(a[i], b[i], self.dims[i] as f64).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        (0..AXES).map(|i| wrapped_delta(a[i], b[i], self.dims[i] as f64).powi(2)).sum::<f64>().sqrt()
     }
 
     /// The active cells, strongest first, as (flat index, activity / max) — at most `max_entries`, each at least
@@ -679,9 +619,7 @@ fn window(centre: usize, hw: usize, n: usize) -> Vec<usize> {
     if 2 * hw + 1 >= n {
         return (0..n).collect();
     }
-    (0..=2 * hw)
-        .map(|o| wrap(centre as i64 + o as i64 - hw as i64, n))
-        .collect()
+    (0..=2 * hw).map(|o| wrap(centre as i64 + o as i64 - hw as i64, n)).collect()
 }
 
 fn dilate(mask: &[bool], r: usize) -> Vec<bool> {
@@ -720,11 +658,7 @@ fn clear_region(buf: &mut [f32], support: &Support, strides: [usize; AXES]) {
 }
 
 /// Visits every cell of the box spanned by `lists` (x fastest) with its box index and its network index.
-fn for_each_box_cell(
-    lists: &[Vec<u16>; AXES],
-    strides: [usize; AXES],
-    mut f: impl FnMut(usize, usize),
-) {
+fn for_each_box_cell(lists: &[Vec<u16>; AXES], strides: [usize; AXES], mut f: impl FnMut(usize, usize)) {
     let mut local = 0;
     for &k in &lists[3] {
         for &z in &lists[2] {
@@ -768,9 +702,37 @@ impl TapTable {
     }
 }
 
-/// dst = src convolved along `axis` with `weights` (wrapped, through the tap table). Along y, z and yaw the work is
-/// done a whole row of x (or plane, or volume) at a time, contiguous in memory.
-fn convolve_box(
+/// Visits the cells of the product of box-local index lists (x fastest) with their box index and coordinates.
+fn for_each_local(lists: &[Vec<u16>; AXES], strides: [usize; AXES], mut f: impl FnMut(usize, [usize; AXES])) {
+    for &k in &lists[3] {
+        for &z in &lists[2] {
+            for &y in &lists[1] {
+                let row = k as usize * strides[3] + z as usize * strides[2] + y as usize * strides[1];
+                for &x in &lists[0] {
+                    f(row + x as usize, [x as usize, y as usize, z as usize, k as usize]);
+                }
+            }
+        }
+    }
+}
+
+/// Runs of consecutive indices in a sorted list, as (start, length).
+fn runs(list: &[u16]) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::new();
+    for &i in list {
+        match out.last_mut() {
+            Some((start, len)) if *start + *len == i as usize => *len += 1,
+            _ => out.push((i as usize, 1)),
+        }
+    }
+    out
+}
+
+/// dst = src convolved along `axis` with `weights` (wrapped, through the tap table), at the outputs
+/// `lists[axis]` of every line whose other coordinates are in the other lists. Sources the table marks as outside
+/// the box are zero and skipped. Along y, z and yaw the work is done on runs of x, contiguous in memory.
+#[allow(clippy::too_many_arguments)]
+fn convolve_lines(
     src: &[f32],
     dst: &mut [f32],
     shape: [usize; AXES],
@@ -778,36 +740,51 @@ fn convolve_box(
     axis: usize,
     weights: &[f32],
     table: &TapTable,
+    lists: &[Vec<u16>; AXES],
 ) {
+    debug_assert_eq!(src.len(), shape.iter().product::<usize>());
     let taps = table.taps;
     let sources = &table.sources[axis];
+    let stride = strides[axis];
     if axis == 0 {
-        let n = shape[0];
-        for (out_row, in_row) in dst.chunks_exact_mut(n).zip(src.chunks_exact(n)) {
-            for (o, out) in out_row.iter_mut().enumerate() {
-                let mut acc = 0.0f32;
-                for (w, s) in weights.iter().zip(&sources[o * taps..(o + 1) * taps]) {
-                    if let Some(s) = s {
-                        acc += w * in_row[*s as usize];
+        for &k in &lists[3] {
+            for &z in &lists[2] {
+                for &y in &lists[1] {
+                    let row = k as usize * strides[3] + z as usize * strides[2] + y as usize * strides[1];
+                    let input = &src[row..row + shape[0]];
+                    for &o in &lists[0] {
+                        let mut acc = 0.0f32;
+                        for (w, s) in weights.iter().zip(&sources[o as usize * taps..(o as usize + 1) * taps]) {
+                            if let Some(s) = s {
+                                acc += w * input[*s as usize];
+                            }
+                        }
+                        dst[row + o as usize] = acc;
                     }
                 }
-                *out = acc;
             }
         }
         return;
     }
-    // Blocks: `outer` blocks of shape[axis] rows, each row `inner` contiguous cells.
-    let inner = strides[axis];
-    let block = inner * shape[axis];
-    for (out_block, in_block) in dst.chunks_exact_mut(block).zip(src.chunks_exact(block)) {
-        for o in 0..shape[axis] {
-            let out = &mut out_block[o * inner..(o + 1) * inner];
-            out.iter_mut().for_each(|v| *v = 0.0);
-            for (w, s) in weights.iter().zip(&sources[o * taps..(o + 1) * taps]) {
-                if let Some(s) = s {
-                    let input = &in_block[*s as usize * inner..(*s as usize + 1) * inner];
-                    for (d, x) in out.iter_mut().zip(input) {
-                        *d += w * x;
+    let x_runs = runs(&lists[0]);
+    // The other two axes besides x and `axis`.
+    let others: Vec<usize> = (1..AXES).filter(|&a| a != axis).collect();
+    for &i1 in &lists[others[1]] {
+        for &i0 in &lists[others[0]] {
+            let base = i0 as usize * strides[others[0]] + i1 as usize * strides[others[1]];
+            for &o in &lists[axis] {
+                let out_base = base + o as usize * stride;
+                let taps_of = &sources[o as usize * taps..(o as usize + 1) * taps];
+                for &(x0, len) in &x_runs {
+                    let out = &mut dst[out_base + x0..out_base + x0 + len];
+                    out.iter_mut().for_each(|v| *v = 0.0);
+                    for (w, s) in weights.iter().zip(taps_of) {
+                        if let Some(s) = s {
+                            let in_base = base + *s as usize * stride + x0;
+                            for (d, x) in out.iter_mut().zip(&src[in_base..in_base + len]) {
+                                *d += w * x;
+                            }
+                        }
                     }
                 }
             }
@@ -835,13 +812,7 @@ impl From<PoseCells> for PoseCellsState {
             }
         });
         cells.sort_by_key(|c| c.0);
-        Self {
-            params: p.params,
-            cells,
-            phase_xy: p.phase_xy,
-            phase_z: p.phase_z,
-            phase_yaw: p.phase_yaw,
-        }
+        Self { params: p.params, cells, phase_xy: p.phase_xy, phase_z: p.phase_z, phase_yaw: p.phase_yaw }
     }
 }
 
@@ -849,10 +820,7 @@ impl TryFrom<PoseCellsState> for PoseCells {
     type Error = String;
 
     fn try_from(s: PoseCellsState) -> Result<Self, String> {
-        let check = super::params::Params {
-            pose_cells: s.params.clone(),
-            ..Default::default()
-        };
+        let check = super::params::Params { pose_cells: s.params.clone(), ..Default::default() };
         check.validate().map_err(|e| e.to_string())?;
         let mut p = PoseCells::new(&s.params, CellCoord::from_array([0.0; AXES]));
         clear_region(&mut p.activity, &p.support, p.strides);
@@ -869,12 +837,7 @@ impl TryFrom<PoseCellsState> for PoseCells {
             }
         }
         p.support.finish();
-        let phases_ok = s
-            .phase_xy
-            .iter()
-            .flatten()
-            .chain([&s.phase_z, &s.phase_yaw])
-            .all(|v| v.is_finite());
+        let phases_ok = s.phase_xy.iter().flatten().chain([&s.phase_z, &s.phase_yaw]).all(|v| v.is_finite());
         if s.phase_xy.len() != p.dims[3] || !phases_ok {
             return Err("pose-cell phases do not fit the network".to_string());
         }

@@ -79,12 +79,7 @@ pub struct ViewCells {
 impl ViewCells {
     /// No view cells yet.
     pub fn new(params: &ViewCellParams) -> Self {
-        Self {
-            params: params.clone(),
-            cells: Vec::new(),
-            by_template: BTreeMap::new(),
-            observations: 0,
-        }
+        Self { params: params.clone(), cells: Vec::new(), by_template: BTreeMap::new(), observations: 0 }
     }
 
     /// Number of view cells (templates).
@@ -109,20 +104,11 @@ impl ViewCells {
 
     /// Activates the cell of `template` (creating it on first sight, linked to the current activity), learns, and
     /// injects into the pose cells. `score` in [0, 1] is the match strength.
-    pub fn observe(
-        &mut self,
-        template: TemplateId,
-        score: f64,
-        pose_cells: &mut PoseCells,
-    ) -> ViewActivation {
+    pub fn observe(&mut self, template: TemplateId, score: f64, pose_cells: &mut PoseCells) -> ViewActivation {
         let p = &self.params;
         self.observations += 1;
         let now = self.observations;
-        let score = if score.is_finite() {
-            score.clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let score = if score.is_finite() { score.clamp(0.0, 1.0) } else { 0.0 };
 
         let Some(&index) = self.by_template.get(&template) else {
             // β = init_energy · p on the strongest cells: the same shape as the packet, so that one injection
@@ -141,11 +127,7 @@ impl ViewCells {
                 activations: 1,
             });
             self.by_template.insert(template, index);
-            return ViewActivation {
-                cell: index,
-                is_new: true,
-                injection_scale: 0.0,
-            };
+            return ViewActivation { cell: index, is_new: true, injection_scale: 0.0 };
         };
 
         let recent = self.cells.len() - index <= p.recent_templates_skip;
@@ -174,18 +156,10 @@ impl ViewCells {
         let schedule = (1.0 - familiarity).max(0.0);
         cell.familiarity = familiarity + p.active_decay;
         cell.familiarity_at = now;
-        let injection_scale = if recent || score < p.min_score {
-            0.0
-        } else {
-            schedule * score
-        };
+        let injection_scale = if recent || score < p.min_score { 0.0 } else { schedule * score };
         if injection_scale > 0.0 {
             pose_cells.inject(&cell.links, injection_scale as f32);
         }
-        ViewActivation {
-            cell: index,
-            is_new: false,
-            injection_scale,
-        }
+        ViewActivation { cell: index, is_new: false, injection_scale }
     }
 }
