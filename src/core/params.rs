@@ -161,7 +161,7 @@ impl Default for ExperienceMapParams {
         Self {
             create_threshold_cells: 2.0,
             match_threshold_cells: 3.0,
-            view_confirmations: 2,
+            view_confirmations: 3,
             max_sweeps_per_step: 50,
             correction_tolerance_m: 0.001,
             correction_tolerance_rad: 0.0001,
