@@ -3,12 +3,15 @@
 //! One [`PoseCells::step`] runs the attractor dynamics — separable Gaussian excitation, subtraction of a wider
 //! Gaussian inhibition, global inhibition relative to the maximum, clamping at zero, normalisation to a sum of one —
 //! and then path integration, which shifts the activity by the odometry of the step (per-yaw-layer x/y shifts, a z
-//! shift and a yaw-ring shift; each an integer roll plus a linear fraction, of any length, conserving mass).
+//! shift and a yaw-ring shift, of any length, conserving mass). A shift is an integer roll of the activity; its
+//! sub-cell fraction is carried as the packet's phase and added back when decoding (see
+//! [`PoseCells::path_integrate`] for why not a linear-interpolation fraction).
 //!
 //! The activity is dense, but every operation is confined to the *support*: for each axis the set of indices at
-//! which some cell may be non-zero. Outside the product of those sets every cell is exactly zero, so a compact packet
-//! costs a few thousand cells per step whatever the size of the network, and the result is the same as the dense
-//! computation (zero cells contribute nothing to a convolution and are clamped to zero after inhibition).
+//! which some cell may be non-zero. Outside the product of those sets every cell is exactly zero. The attractor
+//! dynamics work on a dense box (the support widened by the excitation kernel), skip lines that are all zero, and
+//! inhibit only the sub-box where a cell can survive global inhibition, so a compact packet costs a few thousand
+//! cells per step whatever the size of the network, with the same result as the dense computation.
 
 use serde::{Deserialize, Serialize};
 
