@@ -1,1 +1,17 @@
-//! The hippo3d simulator. Shares no code with the SLAM; see its own issue.
+//! hippo3d-sitl: the world the hippo3d tests live in — synthetic dives of a BlueROV2-like vehicle with the MAVLink
+//! streams its autopilot would carry and the true trajectory.
+//!
+//! It shares no code with the SLAM (only the `mavlink` crate and general-purpose crates), so that its frame
+//! conventions are an independent check of the SLAM's.
+//!
+//! - [`scenario`]: scenario files.
+//! - [`vehicle`]: the kinematic vehicle and its truth.
+//! - [`sensors`]: attitude, DVL, depth, altitude, heartbeat and status messages with their noise and faults.
+//! - [`tlog`]: the .tlog writer.
+//! - [`generate`]: a recorded dive on disk.
+
+pub mod generate;
+pub mod scenario;
+pub mod sensors;
+pub mod tlog;
+pub mod vehicle;

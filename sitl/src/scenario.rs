@@ -1,0 +1,315 @@
+//! Scenario files (`sitl/scenarios/*.toml`): the path, the vehicle and its sensors. Every scenario is fully
+//! deterministic from its `seed`. Parsing is strict: an unknown key is an error naming it.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A scenario that cannot be used.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// The file cannot be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Invalid TOML, an unknown key, or a wrong type.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What is wrong (names the key).
+        message: String,
+    },
+    /// A value out of range.
+    #[error("scenario key `{key}`: {reason}")]
+    Invalid {
+        /// Dotted key.
+        key: &'static str,
+        /// What is allowed.
+        reason: String,
+    },
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name, for reports.
+    pub name: String,
+    /// Seed of every random process (sensor noise, faults).
+    pub seed: u64,
+    /// The path the vehicle follows.
+    pub path: PathSpec,
+    /// Vehicle kinematics and timing.
+    #[serde(default)]
+    pub vehicle: VehicleSpec,
+    /// Flat seabed depth below the surface, metres (the rendered world will refine it).
+    pub seabed_depth_m: f64,
+    /// Sensor models.
+    #[serde(default)]
+    pub sensors: SensorSpec,
+}
+
+/// The path: waypoints flown in order, `laps` times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSpec {
+    /// Waypoints [north, east, depth] in metres, in the NED frame whose origin is the start position's
+    /// surface point (depth is positive down).
+    pub waypoints: Vec<[f64; 3]>,
+    /// Times the waypoint list is flown (the vehicle returns to the first waypoint between laps).
+    #[serde(default = "one")]
+    pub laps: usize,
+    /// Cruise speed, metres per second.
+    pub speed_mps: f64,
+    /// Largest turn rate, radians per second.
+    #[serde(default = "default_yaw_rate")]
+    pub max_yaw_rate_radps: f64,
+    /// Largest vertical speed, metres per second.
+    #[serde(default = "default_vertical_speed")]
+    pub max_vertical_speed_mps: f64,
+    /// A waypoint is reached within this horizontal distance, metres.
+    #[serde(default = "default_acceptance")]
+    pub acceptance_radius_m: f64,
+}
+
+fn one() -> usize {
+    1
+}
+fn default_yaw_rate() -> f64 {
+    0.25
+}
+fn default_vertical_speed() -> f64 {
+    0.2
+}
+fn default_acceptance() -> f64 {
+    0.5
+}
+
+/// Vehicle kinematics and clocks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleSpec {
+    /// Truth sampling rate, hertz (≥ 50).
+    pub truth_rate_hz: f64,
+    /// Amplitude of the slow roll and pitch motion (waves, tether), radians.
+    pub sway_amplitude_rad: f64,
+    /// Period of that motion, seconds.
+    pub sway_period_s: f64,
+    /// Autopilot uptime when the dive starts, seconds (time_boot_ms starts there).
+    pub boot_offset_s: f64,
+    /// UNIX time of the dive's start, seconds (the tlog's record stamps and SYSTEM_TIME).
+    pub start_unix_s: f64,
+    /// Heading at the start, radians from north.
+    pub start_yaw_rad: f64,
+}
+
+impl Default for VehicleSpec {
+    fn default() -> Self {
+        Self {
+            truth_rate_hz: 50.0,
+            sway_amplitude_rad: 0.03,
+            sway_period_s: 7.0,
+            boot_offset_s: 30.0,
+            start_unix_s: 1_780_000_000.0,
+            start_yaw_rad: 0.0,
+        }
+    }
+}
+
+/// Sensor models, each with its rate and noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorSpec {
+    /// AHRS attitude.
+    pub attitude: AttitudeSpec,
+    /// The DVL as VISION_POSITION_DELTA.
+    pub dvl: DvlSpec,
+    /// The pressure sensor as SCALED_PRESSURE2.
+    pub depth: DepthSpec,
+    /// The altimeter as DISTANCE_SENSOR.
+    pub altitude: AltitudeSpec,
+}
+
+/// ATTITUDE (and optionally ATTITUDE_QUATERNION).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttitudeSpec {
+    /// Hertz.
+    pub rate_hz: f64,
+    /// σ of white noise on roll, pitch and yaw, radians.
+    pub noise_rad: f64,
+    /// σ of the yaw random walk, radians per √second (slow compass drift).
+    pub yaw_drift_rad_per_sqrt_s: f64,
+    /// Also send ATTITUDE_QUATERNION.
+    pub quaternion: bool,
+}
+
+impl Default for AttitudeSpec {
+    fn default() -> Self {
+        Self { rate_hz: 50.0, noise_rad: 0.002, yaw_drift_rad_per_sqrt_s: 0.0005, quaternion: false }
+    }
+}
+
+/// The DVL (Doppler velocity log), sent as the BlueOS DVL drivers do: VISION_POSITION_DELTA with `time_usec` 0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DvlSpec {
+    /// Hertz.
+    pub rate_hz: f64,
+    /// σ of white noise on each body velocity component, metres per second.
+    pub noise_mps: f64,
+    /// Scale error (measured = (1 + scale) · true).
+    pub scale_error: f64,
+    /// Constant body-frame bias, metres per second [forward, right, down].
+    pub bias_mps: [f64; 3],
+    /// Bottom lock is held between these altitudes, metres.
+    pub min_altitude_m: f64,
+    /// See `min_altitude_m`.
+    pub max_altitude_m: f64,
+    /// Intervals [start, end] in seconds from the dive start with no DVL output (lost lock).
+    pub dropouts_s: Vec<[f64; 2]>,
+    /// Reported confidence while locked, percent.
+    pub confidence: f64,
+}
+
+impl Default for DvlSpec {
+    fn default() -> Self {
+        Self {
+            rate_hz: 5.0,
+            noise_mps: 0.01,
+            scale_error: 0.005,
+            bias_mps: [0.002, -0.001, 0.0],
+            min_altitude_m: 0.3,
+            max_altitude_m: 50.0,
+            dropouts_s: Vec::new(),
+            confidence: 95.0,
+        }
+    }
+}
+
+/// A Bar30-like pressure sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthSpec {
+    /// Hertz.
+    pub rate_hz: f64,
+    /// σ of white noise, hectopascals.
+    pub noise_hpa: f64,
+    /// Pressure at the surface, hectopascals.
+    pub surface_pressure_hpa: f64,
+    /// Water density, kilograms per cubic metre (1025 sea, 997 fresh).
+    pub water_density_kgpm3: f64,
+    /// Water temperature, °C.
+    pub temperature_c: f64,
+}
+
+impl Default for DepthSpec {
+    fn default() -> Self {
+        Self {
+            rate_hz: 10.0,
+            noise_hpa: 0.2,
+            surface_pressure_hpa: 1013.25,
+            water_density_kgpm3: 1025.0,
+            temperature_c: 12.0,
+        }
+    }
+}
+
+/// A downward altimeter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AltitudeSpec {
+    /// Hertz.
+    pub rate_hz: f64,
+    /// σ of white noise, metres.
+    pub noise_m: f64,
+    /// Range, metres.
+    pub max_range_m: f64,
+}
+
+impl Default for AltitudeSpec {
+    fn default() -> Self {
+        Self { rate_hz: 10.0, noise_m: 0.02, max_range_m: 50.0 }
+    }
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
+        Self::from_toml(&text).map_err(|e| match e {
+            ScenarioError::Parse { message, .. } => ScenarioError::Parse { path: path.display().to_string(), message },
+            other => other,
+        })
+    }
+
+    /// Parses and validates scenario text.
+    pub fn from_toml(text: &str) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text)
+            .map_err(|e| ScenarioError::Parse { path: "scenario".into(), message: e.to_string() })?;
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |key: &'static str, reason: &str| Err(ScenarioError::Invalid { key, reason: reason.to_string() });
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if self.path.waypoints.len() < 2 {
+            return bad("path.waypoints", "needs at least two waypoints");
+        }
+        if self.path.waypoints.iter().flatten().any(|v| !v.is_finite()) {
+            return bad("path.waypoints", "must be finite numbers");
+        }
+        if self.path.waypoints.iter().any(|w| w[2] < 0.0 || w[2] >= self.seabed_depth_m) {
+            return bad("path.waypoints", "depths must be between the surface and the seabed");
+        }
+        if self.path.laps == 0 || self.path.laps > 1000 {
+            return bad("path.laps", "must be 1 ..= 1000");
+        }
+        for (key, v) in [
+            ("path.speed_mps", self.path.speed_mps),
+            ("path.max_yaw_rate_radps", self.path.max_yaw_rate_radps),
+            ("path.max_vertical_speed_mps", self.path.max_vertical_speed_mps),
+            ("path.acceptance_radius_m", self.path.acceptance_radius_m),
+            ("seabed_depth_m", self.seabed_depth_m),
+            ("vehicle.sway_period_s", self.vehicle.sway_period_s),
+            ("sensors.attitude.rate_hz", self.sensors.attitude.rate_hz),
+            ("sensors.dvl.rate_hz", self.sensors.dvl.rate_hz),
+            ("sensors.depth.rate_hz", self.sensors.depth.rate_hz),
+            ("sensors.depth.water_density_kgpm3", self.sensors.depth.water_density_kgpm3),
+            ("sensors.altitude.rate_hz", self.sensors.altitude.rate_hz),
+        ] {
+            if !positive(v) {
+                return bad(key, "must be a finite number > 0");
+            }
+        }
+        if self.path.speed_mps > 3.0 {
+            return bad("path.speed_mps", "an ROV survey is below 3 m/s");
+        }
+        if !(self.vehicle.truth_rate_hz >= 50.0 && self.vehicle.truth_rate_hz <= 1000.0) {
+            return bad("vehicle.truth_rate_hz", "must be 50 ..= 1000 Hz");
+        }
+        for (key, rate) in [
+            ("sensors.attitude.rate_hz", self.sensors.attitude.rate_hz),
+            ("sensors.dvl.rate_hz", self.sensors.dvl.rate_hz),
+            ("sensors.depth.rate_hz", self.sensors.depth.rate_hz),
+            ("sensors.altitude.rate_hz", self.sensors.altitude.rate_hz),
+        ] {
+            if rate > self.vehicle.truth_rate_hz {
+                return bad(key, "cannot exceed vehicle.truth_rate_hz");
+            }
+        }
+        if self.sensors.dvl.dropouts_s.iter().any(|d| !(d[0].is_finite() && d[1].is_finite() && d[0] < d[1])) {
+            return bad("sensors.dvl.dropouts_s", "each interval must be [start, end] with start < end");
+        }
+        Ok(())
+    }
+}
