@@ -5,6 +5,10 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::camera::Camera;
+use crate::world::World;
 
 use crate::scenario::Scenario;
 use crate::sensors::{self, SYSTEM_ID};
@@ -22,10 +26,30 @@ pub struct Generated {
     pub messages: usize,
     /// Dive duration, seconds.
     pub duration_s: f64,
+    /// Camera frames written.
+    pub frames: usize,
+    /// Mean render time per frame, milliseconds (0 without frames).
+    pub render_ms_per_frame: f64,
 }
 
-/// Generates the dive of `scenario` (its text `scenario_text` is copied) into `out`.
-pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path) -> Result<Generated> {
+/// Options of [`generate`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Options {
+    /// Render camera frames (when the scenario's camera is enabled).
+    pub frames: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self { frames: true, progress: false }
+    }
+}
+
+/// Generates the dive of `scenario` (its text `scenario_text` is copied) into `out`: `dive.tlog`, `truth.tum`,
+/// `scenario.toml` and, with frames, `frames/<unix µs>.jpg` at the camera's rate.
+pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path, options: Options) -> Result<Generated> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let truth = vehicle::fly(scenario);
     let messages = sensors::messages(scenario, &truth);
@@ -41,12 +65,62 @@ pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path) -> Result<
     write_tum(scenario, &truth, &truth_path)?;
     let copy = out.join("scenario.toml");
     std::fs::write(&copy, scenario_text).with_context(|| format!("writing {}", copy.display()))?;
+    let (frames, render_ms_per_frame) = if options.frames && scenario.camera.enabled {
+        render_frames(scenario, &truth, &out.join("frames"), options.progress)?
+    } else {
+        (0, 0.0)
+    };
     Ok(Generated {
         tlog: tlog_path,
         truth: truth_path,
         messages: messages.len(),
         duration_s: truth.last().map_or(0.0, |t| t.t_s),
+        frames,
+        render_ms_per_frame,
     })
+}
+
+/// The area the camera can see: the waypoints' bounding box widened by 35 m.
+pub fn world_area(scenario: &Scenario) -> [[f64; 2]; 2] {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for w in &scenario.path.waypoints {
+        for k in 0..2 {
+            lo[k] = lo[k].min(w[k]);
+            hi[k] = hi[k].max(w[k]);
+        }
+    }
+    [[lo[0] - 35.0, lo[1] - 35.0], [hi[0] + 35.0, hi[1] + 35.0]]
+}
+
+/// Renders the camera's frames along the truth; returns their number and the mean render time, ms.
+fn render_frames(scenario: &Scenario, truth: &[TruthSample], dir: &Path, progress: bool) -> Result<(usize, f64)> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let world = World::new(&scenario.world, scenario.seabed_depth_m, world_area(scenario));
+    let camera = Camera::new(&scenario.camera, &scenario.water, scenario.seed);
+    let end = truth.last().map_or(0.0, |t| t.t_s);
+    let count = (end * scenario.camera.rate_hz).floor() as u64 + 1;
+    let bar = if progress { ProgressBar::new(count) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("rendering {bar:40} {pos}/{len} frames, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut render_s = 0.0;
+    for k in 0..count {
+        let t = k as f64 / scenario.camera.rate_hz;
+        let i = ((t * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
+        let sample = &truth[i];
+        let started = std::time::Instant::now();
+        let image = camera.render(&world, sample.position_ned, &sample.ned_from_body, k);
+        render_s += started.elapsed().as_secs_f64();
+        let path = dir.join(format!("{}.jpg", unix_us(scenario, t)));
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let mut encoder =
+            image::codecs::jpeg::JpegEncoder::new_with_quality(BufWriter::new(file), scenario.camera.jpeg_quality);
+        encoder.encode_image(&image).with_context(|| format!("writing {}", path.display()))?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok((count as usize, 1000.0 * render_s / count.max(1) as f64))
 }
 
 /// The UNIX time of a dive time, µs.

@@ -8,10 +8,14 @@
 //! - [`vehicle`]: the kinematic vehicle and its truth.
 //! - [`sensors`]: attitude, DVL, depth, altitude, heartbeat and status messages with their noise and faults.
 //! - [`tlog`]: the .tlog writer.
+//! - [`world`]: the seabed, pipelines and structures.
+//! - [`camera`]: the ray-cast underwater camera.
 //! - [`generate`]: a recorded dive on disk.
 
+pub mod camera;
 pub mod generate;
 pub mod scenario;
 pub mod sensors;
 pub mod tlog;
 pub mod vehicle;
+pub mod world;

@@ -6,6 +6,9 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::camera::{CameraSpec, WaterSpec};
+use crate::world::WorldSpec;
+
 /// A scenario that cannot be used.
 #[derive(Debug, Error)]
 pub enum ScenarioError {
@@ -53,6 +56,15 @@ pub struct Scenario {
     /// Sensor models.
     #[serde(default)]
     pub sensors: SensorSpec,
+    /// The seabed world the camera sees.
+    #[serde(default)]
+    pub world: WorldSpec,
+    /// The camera.
+    #[serde(default)]
+    pub camera: CameraSpec,
+    /// Water and lights.
+    #[serde(default)]
+    pub water: WaterSpec,
 }
 
 /// The path: waypoints flown in order, `laps` times.
@@ -306,6 +318,34 @@ impl Scenario {
             if rate > self.vehicle.truth_rate_hz {
                 return bad(key, "cannot exceed vehicle.truth_rate_hz");
             }
+        }
+        let c = &self.camera;
+        if !(c.width >= 16 && c.width <= 4096 && c.height >= 16 && c.height <= 4096) {
+            return bad("camera.width", "width and height must be 16 ..= 4096 pixels");
+        }
+        if !(c.hfov_deg > 10.0 && c.hfov_deg < 170.0) {
+            return bad("camera.hfov_deg", "must be between 10° and 170°");
+        }
+        if !(c.rate_hz > 0.0 && c.rate_hz <= 60.0) {
+            return bad("camera.rate_hz", "must be in (0, 60] Hz");
+        }
+        if !(1..=100).contains(&c.jpeg_quality) {
+            return bad("camera.jpeg_quality", "must be 1 ..= 100");
+        }
+        let w = &self.water;
+        if w.attenuation_per_m
+            .iter()
+            .chain(&w.backscatter_colour)
+            .chain([&w.turbidity_per_m, &w.light_power, &w.daylight, &w.noise_levels])
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return bad("water", "every value must be a finite number ≥ 0");
+        }
+        if !(self.world.pipe_radius_m > 0.0 && self.world.pipe_radius_m < 2.0) {
+            return bad("world.pipe_radius_m", "must be in (0, 2) m");
+        }
+        if self.world.pipelines.iter().any(|l| l.len() < 2) {
+            return bad("world.pipelines", "each pipeline needs at least two points");
         }
         if self.sensors.dvl.dropouts_s.iter().any(|d| !(d[0].is_finite() && d[1].is_finite() && d[0] < d[1])) {
             return bad("sensors.dvl.dropouts_s", "each interval must be [start, end] with start < end");

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use hippo3d_sitl::generate::generate;
+use hippo3d_sitl::generate::{generate, Options};
 use hippo3d_sitl::scenario::{Scenario, ScenarioError};
 use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage, MavType};
 use mavlink::{MavHeader, MavlinkReader, Message};
@@ -23,7 +23,7 @@ fn generate_short(tag: &str) -> (Scenario, PathBuf) {
     let text = std::fs::read_to_string(scenario_path("short.toml")).unwrap();
     let scenario = Scenario::from_toml(&text).unwrap();
     let dir = out_dir(tag);
-    generate(&scenario, &text, &dir).unwrap();
+    generate(&scenario, &text, &dir, Options { frames: false, progress: false }).unwrap();
     (scenario, dir)
 }
 
