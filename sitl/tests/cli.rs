@@ -11,6 +11,7 @@ fn generate_writes_the_dive_and_reports_it() {
         .arg(&scenario)
         .arg("--out")
         .arg(&out)
+        .arg("--no-frames")
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
@@ -18,6 +19,7 @@ fn generate_writes_the_dive_and_reports_it() {
     for f in ["dive.tlog", "truth.tum", "scenario.toml"] {
         assert!(out.join(f).metadata().unwrap().len() > 0, "{f}");
     }
+    assert!(!out.join("frames").exists(), "--no-frames renders nothing");
 }
 
 #[test]
