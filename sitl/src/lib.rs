@@ -11,9 +11,11 @@
 //! - [`world`]: the seabed, pipelines and structures.
 //! - [`camera`]: the ray-cast underwater camera.
 //! - [`generate`]: a recorded dive on disk.
+//! - [`live`]: the live fake ArduSub on a MAVLink link.
 
 pub mod camera;
 pub mod generate;
+pub mod live;
 pub mod scenario;
 pub mod sensors;
 pub mod tlog;

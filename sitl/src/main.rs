@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use std::io::IsTerminal;
 
 use hippo3d_sitl::generate::{generate, Options};
+use hippo3d_sitl::live::{self, Link};
 use hippo3d_sitl::scenario::Scenario;
 
 #[derive(Parser)]
@@ -31,6 +32,36 @@ enum Command {
         #[arg(long)]
         no_frames: bool,
     },
+    /// A live fake ArduSub on a MAVLink link, in real time; prints (and writes) a report at the end.
+    Vehicle {
+        /// The scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or tcpout:HOST:PORT (port 0: ephemeral).
+        #[arg(long)]
+        link: String,
+        /// Write camera frames here as they are taken (named by UNIX µs).
+        #[arg(long)]
+        frames_out: Option<PathBuf>,
+        /// Stop after this many seconds (default: the scenario's end).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Write the report as JSON here too.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Fault: drop the link at T seconds for N seconds (T:N).
+        #[arg(long, value_name = "T:N")]
+        drop_link: Option<String>,
+        /// Fault: stop the DVL at T seconds.
+        #[arg(long, value_name = "T")]
+        stop_dvl_at: Option<f64>,
+        /// Fault: reboot the autopilot at T seconds.
+        #[arg(long, value_name = "T")]
+        reboot_at: Option<f64>,
+        /// Fault: send a malformed frame every S seconds.
+        #[arg(long, value_name = "S")]
+        malformed_every: Option<f64>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -50,6 +81,41 @@ fn main() -> Result<()> {
                 g.frames,
                 g.render_ms_per_frame
             );
+            Ok(())
+        }
+        Command::Vehicle {
+            scenario,
+            link,
+            frames_out,
+            duration,
+            report,
+            drop_link,
+            stop_dvl_at,
+            reboot_at,
+            malformed_every,
+        } => {
+            let parsed = Scenario::load(&scenario)?;
+            let link = Link::parse(&link)?;
+            let drop_link = drop_link
+                .map(|d| -> Result<(f64, f64)> {
+                    let (t, n) = d.split_once(':').context("--drop-link takes T:N (seconds)")?;
+                    Ok((t.parse().context("--drop-link T")?, n.parse().context("--drop-link N")?))
+                })
+                .transpose()?;
+            let options = live::Options {
+                duration_s: duration,
+                frames_out,
+                faults: live::Faults { drop_link, stop_dvl_at, reboot_at, malformed_every },
+            };
+            let result = live::run(&parsed, &link, &options, |addr| {
+                println!("listening {addr}");
+                let _ = std::io::Write::flush(&mut std::io::stdout());
+            })?;
+            let json = serde_json::to_string_pretty(&result)?;
+            println!("{json}");
+            if let Some(path) = report {
+                std::fs::write(&path, &json).with_context(|| format!("writing {}", path.display()))?;
+            }
             Ok(())
         }
     }

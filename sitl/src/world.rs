@@ -510,7 +510,7 @@ impl World {
                 if d.z.abs() > 1e-9 {
                     let s = (top - o.z) / d.z;
                     let (px, py) = (ox + d.x * s, oy + d.y * s);
-                    if s > 0.0 && px * px + py * py <= r * r && best.map_or(true, |b| s < b.range_m) {
+                    if s > 0.0 && px * px + py * py <= r * r && best.is_none_or(|b| s < b.range_m) {
                         best = Some(Hit {
                             range_m: s,
                             normal: Vector3::new(0.0, 0.0, -1.0),

@@ -1,0 +1,573 @@
+//! `hippo3d-sitl vehicle`: a live fake ArduSub on a MAVLink link, in real time.
+//!
+//! It streams the scenario's sensors, answers MAV_CMD_SET_MESSAGE_INTERVAL (honouring the rates, with COMMAND_ACK),
+//! MAV_CMD_REQUEST_MESSAGE, TIMESYNC and the global-origin commands (accepted once per boot, then refused, as
+//! ArduPilot does), receives VISION_POSITION_ESTIMATE and reports what it got. Faults can be injected: a dropped
+//! link, a DVL that stops, an autopilot reboot, malformed frames.
+
+use std::collections::BTreeSet;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use mavlink::dialects::ardupilotmega::{
+    MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA, GPS_GLOBAL_ORIGIN_DATA, TIMESYNC_DATA,
+};
+use mavlink::{MavHeader, MavlinkReader};
+use serde::Serialize;
+
+use crate::camera::Camera;
+use crate::generate::{unix_us, world_area};
+use crate::scenario::Scenario;
+use crate::sensors::{Streams, SYSTEM_ID};
+use crate::vehicle::{self, TruthSample};
+use crate::world::World;
+
+/// Where and how to talk.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Link {
+    /// Bind UDP here and answer whoever sent last.
+    UdpIn(String),
+    /// Send UDP to this address (bind an ephemeral port).
+    UdpOut(String),
+    /// Listen for one TCP client at a time.
+    TcpIn(String),
+    /// Connect to a TCP server.
+    TcpOut(String),
+}
+
+impl Link {
+    /// Parses `udpin:HOST:PORT`, `udpout:HOST:PORT`, `tcpin:HOST:PORT` or `tcpout:HOST:PORT`.
+    pub fn parse(text: &str) -> Result<Self> {
+        let (kind, addr) = text.split_once(':').with_context(|| format!("link `{text}`: expected KIND:HOST:PORT"))?;
+        if addr.rsplit_once(':').is_none_or(|(_, p)| p.parse::<u16>().is_err()) {
+            bail!("link `{text}`: expected KIND:HOST:PORT with a numeric port");
+        }
+        Ok(match kind {
+            "udpin" => Self::UdpIn(addr.into()),
+            "udpout" => Self::UdpOut(addr.into()),
+            "tcpin" => Self::TcpIn(addr.into()),
+            "tcpout" => Self::TcpOut(addr.into()),
+            other => bail!("link `{text}`: unknown kind `{other}` (udpin, udpout, tcpin, tcpout)"),
+        })
+    }
+}
+
+/// Faults to inject, in seconds from the start.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults {
+    /// Drop the link (send nothing, read nothing) from this time for this long.
+    pub drop_link: Option<(f64, f64)>,
+    /// Stop the DVL at this time.
+    pub stop_dvl_at: Option<f64>,
+    /// Reboot the autopilot at this time (time_boot_ms restarts, rates and origin are forgotten).
+    pub reboot_at: Option<f64>,
+    /// Send a malformed frame this often, seconds.
+    pub malformed_every: Option<f64>,
+}
+
+/// Options of the live vehicle.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Stop after this many seconds (default: the end of the scenario).
+    pub duration_s: Option<f64>,
+    /// Write camera frames here as they are taken.
+    pub frames_out: Option<PathBuf>,
+    /// Faults.
+    pub faults: Faults,
+}
+
+/// What the vehicle received and did, printed (and written as JSON) at the end.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Report {
+    /// Seconds the vehicle ran.
+    pub duration_s: f64,
+    /// VISION_POSITION_ESTIMATE messages received.
+    pub estimates: usize,
+    /// Their mean rate over the span between the first and the last, hertz.
+    pub estimate_rate_hz: f64,
+    /// (system, component) ids that sent estimates.
+    pub estimate_senders: Vec<(u32, u8)>,
+    /// Times reset_counter changed.
+    pub reset_counter_changes: usize,
+    /// Estimates with a NaN or infinite position or attitude.
+    pub non_finite_estimates: usize,
+    /// Estimates whose `usec` did not increase.
+    pub non_increasing_usec: usize,
+    /// RMS horizontal+vertical position error of the estimates against the truth (relative to the start), metres.
+    pub rms_error_m: f64,
+    /// (system, component) ids of companion HEARTBEATs seen.
+    pub heartbeat_senders: Vec<(u32, u8)>,
+    /// SET_MESSAGE_INTERVAL requests accepted: (message id, interval µs).
+    pub intervals_set: Vec<(u32, f32)>,
+    /// TIMESYNC requests answered.
+    pub timesyncs_answered: usize,
+    /// Origin set (once per boot).
+    pub origin_sets: usize,
+    /// Origin requests refused (already set this boot).
+    pub origin_refusals: usize,
+    /// Frames that did not parse.
+    pub bad_frames: usize,
+    /// Messages sent.
+    pub messages_sent: usize,
+    /// Camera frames written.
+    pub frames_written: usize,
+}
+
+enum Socket {
+    Udp { socket: UdpSocket, peer: Option<SocketAddr> },
+    Tcp { listener: Option<TcpListener>, stream: Option<TcpStream>, connect: Option<String> },
+}
+
+impl Socket {
+    fn open(link: &Link) -> Result<(Self, String)> {
+        Ok(match link {
+            Link::UdpIn(addr) => {
+                let socket = UdpSocket::bind(addr).with_context(|| format!("binding UDP {addr}"))?;
+                socket.set_nonblocking(true)?;
+                let local = socket.local_addr()?;
+                (Self::Udp { socket, peer: None }, format!("udpin:{local}"))
+            }
+            Link::UdpOut(addr) => {
+                let peer: SocketAddr = addr.parse().with_context(|| format!("UDP address {addr}"))?;
+                let socket = UdpSocket::bind("127.0.0.1:0").context("binding an ephemeral UDP port")?;
+                socket.set_nonblocking(true)?;
+                let local = socket.local_addr()?;
+                (Self::Udp { socket, peer: Some(peer) }, format!("udpout:{peer} from {local}"))
+            }
+            Link::TcpIn(addr) => {
+                let listener = TcpListener::bind(addr).with_context(|| format!("listening on TCP {addr}"))?;
+                listener.set_nonblocking(true)?;
+                let local = listener.local_addr()?;
+                (Self::Tcp { listener: Some(listener), stream: None, connect: None }, format!("tcpin:{local}"))
+            }
+            Link::TcpOut(addr) => {
+                (Self::Tcp { listener: None, stream: None, connect: Some(addr.clone()) }, format!("tcpout:{addr}"))
+            }
+        })
+    }
+
+    /// Accepts or (re)connects a TCP peer when there is none.
+    fn service(&mut self) {
+        if let Self::Tcp { listener, stream, connect } = self {
+            if stream.is_some() {
+                return;
+            }
+            let s = if let Some(l) = listener {
+                l.accept().ok().map(|(s, _)| s)
+            } else if let Some(addr) = connect {
+                addr.parse::<SocketAddr>()
+                    .ok()
+                    .and_then(|a| TcpStream::connect_timeout(&a, Duration::from_millis(200)).ok())
+            } else {
+                None
+            };
+            if let Some(s) = s {
+                let _ = s.set_nonblocking(true);
+                let _ = s.set_nodelay(true);
+                *stream = Some(s);
+            }
+        }
+    }
+
+    fn send(&mut self, bytes: &[u8]) {
+        match self {
+            Self::Udp { socket, peer } => {
+                if let Some(p) = peer {
+                    let _ = socket.send_to(bytes, *p);
+                }
+            }
+            Self::Tcp { stream, .. } => {
+                if let Some(s) = stream {
+                    if s.write_all(bytes).is_err() {
+                        *stream = None; // the peer went away: wait for the next one
+                    }
+                }
+            }
+        }
+    }
+
+    /// Reads what has arrived into `buf`.
+    fn receive(&mut self, buf: &mut Vec<u8>) {
+        let mut chunk = [0u8; 4096];
+        match self {
+            Self::Udp { socket, peer } => {
+                while let Ok((n, from)) = socket.recv_from(&mut chunk) {
+                    buf.extend_from_slice(&chunk[..n]);
+                    *peer = Some(from); // answer whoever sent last
+                }
+            }
+            Self::Tcp { stream, .. } => {
+                let mut lost = false;
+                if let Some(s) = stream {
+                    loop {
+                        match s.read(&mut chunk) {
+                            Ok(0) => {
+                                lost = true;
+                                break;
+                            }
+                            Ok(n) => buf.extend_from_slice(&chunk[..n]),
+                            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                            Err(_) => {
+                                lost = true;
+                                break;
+                            }
+                        }
+                    }
+                }
+                if lost {
+                    *stream = None;
+                }
+            }
+        }
+    }
+}
+
+/// Splits complete MAVLink frames (v1 or v2) off the front of `buf`, skipping bytes that start no valid frame.
+fn take_frames(buf: &mut Vec<u8>, bad: &mut usize) -> Vec<(MavHeader, MavMessage)> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < buf.len() {
+        let stx = buf[at];
+        let len = match stx {
+            0xFD if at + 3 <= buf.len() => 12 + buf[at + 1] as usize + if buf[at + 2] & 1 == 1 { 13 } else { 0 },
+            0xFE if at + 2 <= buf.len() => 8 + buf[at + 1] as usize,
+            0xFD | 0xFE => break,
+            _ => {
+                at += 1;
+                continue;
+            }
+        };
+        if at + len > buf.len() {
+            break;
+        }
+        let mut reader = MavlinkReader::new(&buf[at..at + len]);
+        match reader.read_any_message::<MavMessage>() {
+            Ok(frame) => {
+                out.push(frame);
+                at += len;
+            }
+            Err(_) => {
+                *bad += 1;
+                at += 1; // resync
+            }
+        }
+    }
+    buf.drain(..at);
+    out
+}
+
+/// Runs the live vehicle until the duration or the scenario ends; returns the report. `on_listening` gets the
+/// bound address first (for tests on ephemeral ports).
+pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: impl FnOnce(&str)) -> Result<Report> {
+    let truth = vehicle::fly(scenario);
+    let mut streams = Streams::new(scenario, &truth);
+    let (mut socket, description) = Socket::open(link)?;
+    on_listening(&description);
+    let end_s = options.duration_s.unwrap_or(f64::INFINITY).min(streams.end_s());
+    let frames = options.frames_out.as_ref().map(|dir| FrameWriter::start(scenario, dir.clone()));
+    let mut next_frame_s = 0.0;
+    let mut report = Report::default();
+    let mut inbox = Vec::new();
+    let mut sequence: [u8; 256] = [0; 256];
+    let mut origin_set = false;
+    let mut last_reset: Option<u8> = None;
+    let mut last_usec: Option<u64> = None;
+    let mut senders = BTreeSet::new();
+    let mut heartbeats = BTreeSet::new();
+    let mut first_last: Option<(f64, f64)> = None;
+    let mut square_error = 0.0;
+    let mut rebooted = false;
+    let mut dvl_stopped = false;
+    let mut next_malformed = options.faults.malformed_every;
+    let started = Instant::now();
+    let origin = truth[0].position_ned;
+    loop {
+        let now = started.elapsed().as_secs_f64();
+        if now > end_s {
+            break;
+        }
+        let dropped = options.faults.drop_link.is_some_and(|(at, len)| now >= at && now < at + len);
+        if let Some(at) = options.faults.reboot_at {
+            if !rebooted && now >= at {
+                rebooted = true;
+                streams.reboot(now);
+                origin_set = false;
+            }
+        }
+        if let Some(at) = options.faults.stop_dvl_at {
+            if !dvl_stopped && now >= at {
+                dvl_stopped = true;
+                streams.dvl_off = true;
+            }
+        }
+        socket.service();
+        let mut out = Vec::new();
+        for m in streams.emit_until(now) {
+            out.push((m.component, m.message));
+        }
+        if let (Some(frames), true) = (&frames, scenario.camera.enabled) {
+            while next_frame_s <= now {
+                let i = ((next_frame_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
+                frames.take(next_frame_s, truth[i]);
+                next_frame_s += 1.0 / scenario.camera.rate_hz;
+            }
+        }
+        // What arrived.
+        socket.receive(&mut inbox);
+        let received = take_frames(&mut inbox, &mut report.bad_frames);
+        if !dropped {
+            for (header, message) in received {
+                handle(
+                    &header,
+                    &message,
+                    now,
+                    &mut streams,
+                    &mut out,
+                    &mut origin_set,
+                    &mut report,
+                    &mut Estimates {
+                        last_reset: &mut last_reset,
+                        last_usec: &mut last_usec,
+                        senders: &mut senders,
+                        first_last: &mut first_last,
+                        square_error: &mut square_error,
+                        truth: &truth,
+                        origin,
+                        rate_hz: scenario.vehicle.truth_rate_hz,
+                    },
+                    &mut heartbeats,
+                );
+            }
+        }
+        if !dropped {
+            for (component, message) in out {
+                let header = MavHeader {
+                    system_id: SYSTEM_ID.into(),
+                    component_id: component,
+                    sequence: sequence[component as usize],
+                };
+                sequence[component as usize] = sequence[component as usize].wrapping_add(1);
+                let mut frame = Vec::with_capacity(280);
+                if mavlink::write_v2_msg(&mut frame, header, &message).is_ok() {
+                    socket.send(&frame);
+                    report.messages_sent += 1;
+                }
+            }
+            if let Some(t) = next_malformed {
+                if now >= t {
+                    // A MAVLink 2 start, a plausible header and garbage: the CRC cannot match.
+                    socket.send(&[0xFD, 9, 0, 0, 0, 1, 1, 30, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 0xAB, 0xCD]);
+                    next_malformed = options.faults.malformed_every.map(|p| t + p);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    report.duration_s = started.elapsed().as_secs_f64();
+    report.estimate_senders = senders.into_iter().collect();
+    report.heartbeat_senders = heartbeats.into_iter().collect();
+    if let Some((a, b)) = first_last {
+        if report.estimates > 1 && b > a {
+            report.estimate_rate_hz = (report.estimates - 1) as f64 / (b - a);
+        }
+    }
+    if report.estimates > 0 {
+        report.rms_error_m = (square_error / report.estimates as f64).sqrt();
+    }
+    if let Some(frames) = frames {
+        report.frames_written = frames.finish();
+    }
+    Ok(report)
+}
+
+struct Estimates<'a> {
+    last_reset: &'a mut Option<u8>,
+    last_usec: &'a mut Option<u64>,
+    senders: &'a mut BTreeSet<(u32, u8)>,
+    first_last: &'a mut Option<(f64, f64)>,
+    square_error: &'a mut f64,
+    truth: &'a [TruthSample],
+    origin: nalgebra::Vector3<f64>,
+    rate_hz: f64,
+}
+
+// SET_GPS_GLOBAL_ORIGIN is deprecated in the dialect but ArduSub still takes it: it is the companion's fallback.
+#[allow(clippy::too_many_arguments, deprecated)]
+fn handle(
+    header: &MavHeader,
+    message: &MavMessage,
+    now: f64,
+    streams: &mut Streams,
+    out: &mut Vec<(u8, MavMessage)>,
+    origin_set: &mut bool,
+    report: &mut Report,
+    est: &mut Estimates,
+    heartbeats: &mut BTreeSet<(u32, u8)>,
+) {
+    let ack = |command: MavCmd, result: MavResult| {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: header.system_id as u8,
+            target_component: header.component_id,
+        })
+    };
+    let origin_message = |lat: i32, lon: i32, alt_mm: i32| {
+        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+            latitude: lat,
+            longitude: lon,
+            altitude: alt_mm,
+            time_usec: 0,
+        })
+    };
+    match message {
+        MavMessage::HEARTBEAT(_) => {
+            heartbeats.insert((header.system_id, header.component_id));
+        }
+        MavMessage::COMMAND_LONG(c) => match c.command {
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let ok = streams.set_interval(c.param1 as u32, c.param2 as f64, now);
+                if ok {
+                    report.intervals_set.push((c.param1 as u32, c.param2));
+                }
+                out.push((
+                    1,
+                    ack(c.command, if ok { MavResult::MAV_RESULT_ACCEPTED } else { MavResult::MAV_RESULT_FAILED }),
+                ));
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = c.param1 as u32;
+                let result = if id == 49 && *origin_set {
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else if id == 49 {
+                    MavResult::MAV_RESULT_FAILED // no origin yet
+                } else if streams.period_s(id).is_some() {
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else {
+                    MavResult::MAV_RESULT_UNSUPPORTED
+                };
+                out.push((1, ack(c.command, result)));
+                if id == 49 && *origin_set {
+                    out.push((1, origin_message(0, 0, 0)));
+                }
+            }
+            _ => out.push((1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED))),
+        },
+        MavMessage::COMMAND_INT(c) => {
+            if c.command == MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN {
+                if *origin_set {
+                    report.origin_refusals += 1;
+                    out.push((1, ack(c.command, MavResult::MAV_RESULT_DENIED)));
+                } else {
+                    *origin_set = true;
+                    report.origin_sets += 1;
+                    out.push((1, ack(c.command, MavResult::MAV_RESULT_ACCEPTED)));
+                    out.push((1, origin_message(c.x, c.y, (c.z * 1000.0) as i32)));
+                }
+            } else {
+                out.push((1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED)));
+            }
+        }
+        MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => {
+            if *origin_set {
+                report.origin_refusals += 1; // ArduPilot ignores it once the origin is set
+            } else {
+                *origin_set = true;
+                report.origin_sets += 1;
+                out.push((1, origin_message(o.latitude, o.longitude, o.altitude)));
+            }
+        }
+        MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+            report.timesyncs_answered += 1;
+            out.push((
+                1,
+                MavMessage::TIMESYNC(TIMESYNC_DATA {
+                    tc1: (now * 1e9) as i64,
+                    ts1: t.ts1,
+                    target_system: header.system_id as u8,
+                    target_component: header.component_id,
+                }),
+            ));
+        }
+        MavMessage::VISION_POSITION_ESTIMATE(v) => {
+            report.estimates += 1;
+            est.senders.insert((header.system_id, header.component_id));
+            let fields = [v.x, v.y, v.z, v.roll, v.pitch, v.yaw];
+            if fields.iter().any(|f| !f.is_finite()) {
+                report.non_finite_estimates += 1;
+            }
+            if est.last_usec.is_some_and(|u| v.usec <= u) {
+                report.non_increasing_usec += 1;
+            }
+            *est.last_usec = Some(v.usec);
+            if est.last_reset.is_some_and(|r| r != v.reset_counter) {
+                report.reset_counter_changes += 1;
+            }
+            *est.last_reset = Some(v.reset_counter);
+            *est.first_last = Some(est.first_last.map_or((now, now), |(a, _)| (a, now)));
+            let i = ((now * est.rate_hz).round() as usize).min(est.truth.len() - 1);
+            let truth = est.truth[i].position_ned - est.origin;
+            let e = nalgebra::Vector3::new(v.x as f64, v.y as f64, v.z as f64) - truth;
+            if e.iter().all(|c| c.is_finite()) {
+                *est.square_error += e.norm_squared();
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Renders and writes camera frames on a thread of its own, so the link never waits for the renderer; a frame not
+/// started before the next is due is skipped.
+struct FrameWriter {
+    tx: Option<mpsc::SyncSender<(f64, TruthSample)>>,
+    done: std::thread::JoinHandle<usize>,
+}
+
+impl FrameWriter {
+    fn start(scenario: &Scenario, dir: PathBuf) -> Self {
+        let (tx, rx) = mpsc::sync_channel::<(f64, TruthSample)>(1);
+        let s = scenario.clone();
+        let done = std::thread::spawn(move || {
+            let _ = std::fs::create_dir_all(&dir);
+            let world = World::new(&s.world, s.seabed_depth_m, world_area(&s));
+            let camera = Camera::new(&s.camera, &s.water, s.seed);
+            let mut written = 0;
+            for (k, (t, sample)) in rx.into_iter().enumerate() {
+                let image = camera.render(&world, sample.position_ned, &sample.ned_from_body, k as u64);
+                let path = dir.join(format!("{}.jpg", unix_us(&s, t)));
+                let tmp = path.with_extension("jpg.part");
+                let ok = std::fs::File::create(&tmp).ok().is_some_and(|f| {
+                    image::codecs::jpeg::JpegEncoder::new_with_quality(
+                        std::io::BufWriter::new(f),
+                        s.camera.jpeg_quality,
+                    )
+                    .encode_image(&image)
+                    .is_ok()
+                });
+                // Appear whole: write aside, then rename.
+                if ok && std::fs::rename(&tmp, &path).is_ok() {
+                    written += 1;
+                }
+            }
+            written
+        });
+        Self { tx: Some(tx), done }
+    }
+
+    fn take(&self, t: f64, sample: TruthSample) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.try_send((t, sample)); // busy: skip this frame
+        }
+    }
+
+    fn finish(mut self) -> usize {
+        self.tx = None;
+        self.done.join().unwrap_or(0)
+    }
+}
