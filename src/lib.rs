@@ -4,7 +4,9 @@
 //! - [`core`]: the pure, deterministic SLAM (pose cells, view cells, experience map).
 //! - [`app`]: the commands' wiring (benchmarks; later `run` and `replay`).
 //! - [`config`]: loading parameter files.
+//! - [`mavlink`]: .tlog reading and the estimates' encoding (the link itself comes with `run`).
 
 pub mod app;
 pub mod config;
 pub mod core;
+pub mod mavlink;
