@@ -28,7 +28,7 @@ demo: deps
 	@echo "figure: demo/case-study-one.png"
 
 test: deps
-	$(CARGO) build --release --locked --all-targets
+	$(CARGO) build --release --locked --workspace --all-targets
 	$(CARGO) test --release --locked --workspace
 
 bench: deps

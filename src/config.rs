@@ -32,3 +32,36 @@ pub fn load_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
         .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
     toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.display().to_string(), message: e.to_string() })
 }
+
+/// The program's parameters: the core's sections and the input settings (`[inputs]`), from one file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ProgramParams {
+    /// The SLAM core's parameters.
+    pub slam: crate::core::Params,
+    /// How autopilot messages become core inputs.
+    pub inputs: crate::app::inputs::InputParams,
+}
+
+impl ProgramParams {
+    /// Parses a parameter file: `[inputs]` for the input settings, every other section for the core. Unknown keys
+    /// and out-of-range values are errors naming the key.
+    pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
+        use crate::core::ParamsError;
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ParamsError::Parse(e.to_string()))?;
+        let inputs = match table.remove("inputs") {
+            Some(v) => v.try_into().map_err(|e: toml::de::Error| ParamsError::Parse(format!("[inputs]: {e}")))?,
+            None => Default::default(),
+        };
+        let inputs: crate::app::inputs::InputParams = inputs;
+        inputs.validate()?;
+        let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
+        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs })
+    }
+
+    /// Reads a parameter file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Self::from_toml_str(&text).with_context(|| format!("{}", path.display()))
+    }
+}

@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use hippo3d::app::case_study_one::{self, Config};
-use hippo3d::config::load_toml;
+use hippo3d::app::replay;
+use hippo3d::config::{load_toml, ProgramParams};
 
 #[derive(Parser)]
 #[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
@@ -17,6 +18,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Replay a recorded dive (.tlog) through the pipeline with log time as the clock, as fast as possible.
+    /// (Odometry only for now: camera frames, MCAP and --send come with the vision and MCAP issues.)
+    Replay {
+        /// The .tlog (8-byte big-endian UNIX µs + one MAVLink frame per record).
+        tlog: PathBuf,
+        /// Parameter file (default: the built-in defaults, as params/default.toml).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Write the published trajectory here (TUM format).
+        #[arg(long)]
+        trajectory: Option<PathBuf>,
+        /// Print the summary as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks that print a table (and JSON with --json).
     Bench {
         #[command(subcommand)]
@@ -53,6 +69,37 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Replay { tlog, params, trajectory, json } => {
+            let params = match params {
+                Some(p) => ProgramParams::load(&p)?,
+                None => ProgramParams::default(),
+            };
+            let (summary, poses) = replay::replay(&tlog, &params.slam, &params.inputs)?;
+            if let Some(path) = &trajectory {
+                replay::write_tum(path, &poses)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "{}: {:.0} s of log, {} odometry steps, {} experiences, {} loop closures, {} corrupt records, {:.0}× real time",
+                    tlog.display(),
+                    summary.duration_s,
+                    summary.steps,
+                    summary.experiences,
+                    summary.loop_closures,
+                    summary.corrupt_records,
+                    summary.real_time_factor
+                );
+                for (name, n) in &summary.messages {
+                    println!("  {name:<24} {n}");
+                }
+                for (reason, n) in &summary.rejected_inputs {
+                    println!("  refused: {reason:<24} {n}");
+                }
+            }
+            Ok(())
+        }
         Command::Bench { bench: Bench::CaseStudyOne { seeds, wrong_template_rate, params, json, plot } } => {
             bench_case_study_one(&seeds, wrong_template_rate, &params, json, plot)
         }

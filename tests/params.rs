@@ -1,6 +1,8 @@
 //! The parameter files: defaults in code equal `params/default.toml`; bad files get errors naming the key.
 
 use hippo3d::app::case_study_one;
+use hippo3d::app::inputs::InputParams;
+use hippo3d::config::ProgramParams;
 use hippo3d::core::{Params, ParamsError};
 
 fn repo_file(name: &str) -> String {
@@ -10,12 +12,32 @@ fn repo_file(name: &str) -> String {
 
 #[test]
 fn default_toml_equals_the_defaults_in_code() {
-    let from_file = Params::from_toml_str(&repo_file("params/default.toml")).expect("default.toml parses");
-    assert_eq!(from_file, Params::default());
+    let from_file = ProgramParams::from_toml_str(&repo_file("params/default.toml")).expect("default.toml parses");
+    assert_eq!(from_file, ProgramParams::default());
     // Every key of the defaults is written in the file (not merely defaulted).
-    let file: toml::Value = toml::from_str(&repo_file("params/default.toml")).unwrap();
-    let code = toml::Value::try_from(Params::default()).unwrap();
-    assert_eq!(file, code, "params/default.toml must list every key with its default");
+    let mut file: toml::Table = toml::from_str(&repo_file("params/default.toml")).unwrap();
+    let inputs = file.remove("inputs").expect("an [inputs] section");
+    assert_eq!(toml::Value::Table(file), toml::Value::try_from(Params::default()).unwrap());
+    assert_eq!(inputs, toml::Value::try_from(InputParams::default()).unwrap());
+}
+
+#[test]
+fn input_settings_are_checked_too() {
+    let err = ProgramParams::from_toml_str(
+        "[inputs]
+surface_presure_hpa = 1000.0
+",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("surface_presure_hpa"), "{err}");
+    let err = ProgramParams::from_toml_str(
+        "[pose_cells]
+n_yaw = 0
+[inputs]
+",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("pose_cells.n_yaw"), "{err}");
 }
 
 #[test]

@@ -1,4 +1,6 @@
 //! Wiring of the commands: the benchmarks (and, later, live `run` and deterministic `replay`).
 
 pub mod case_study_one;
+pub mod inputs;
 pub mod plot;
+pub mod replay;

@@ -1,0 +1,162 @@
+//! From autopilot messages to core inputs: attitude, depth and DVL deltas fused into odometry samples, every
+//! refused input counted with its reason. Time is the caller's clock (log time in replay, the monotonic clock live).
+
+use std::collections::BTreeMap;
+
+use mavlink::dialects::ardupilotmega::MavMessage;
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::core::{BodyMotion, OdometryInput};
+
+/// Input settings (`[inputs]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputParams {
+    /// Pressure at the surface, hectopascals.
+    pub surface_pressure_hpa: f64,
+    /// Water density, kg/m³ (1025 sea, 997 fresh).
+    pub water_density_kgpm3: f64,
+    /// An attitude older than this when a DVL delta arrives is stale, seconds.
+    pub max_attitude_age_s: f64,
+    /// A depth older than this is not used, seconds.
+    pub max_depth_age_s: f64,
+    /// DVL deltas with a confidence below this are refused, percent.
+    pub min_dvl_confidence: f64,
+    /// Speeds above this are refused as absurd, metres per second.
+    pub max_speed_mps: f64,
+}
+
+impl Default for InputParams {
+    fn default() -> Self {
+        Self {
+            surface_pressure_hpa: 1013.25,
+            water_density_kgpm3: 1025.0,
+            max_attitude_age_s: 0.5,
+            max_depth_age_s: 1.0,
+            min_dvl_confidence: 0.0,
+            max_speed_mps: 5.0,
+        }
+    }
+}
+
+impl InputParams {
+    /// Checks every value against its range.
+    pub fn validate(&self) -> Result<(), crate::core::ParamsError> {
+        for (key, v) in [
+            ("inputs.surface_pressure_hpa", self.surface_pressure_hpa),
+            ("inputs.water_density_kgpm3", self.water_density_kgpm3),
+            ("inputs.max_attitude_age_s", self.max_attitude_age_s),
+            ("inputs.max_depth_age_s", self.max_depth_age_s),
+            ("inputs.max_speed_mps", self.max_speed_mps),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(crate::core::ParamsError::OutOfRange {
+                    key,
+                    value: v.to_string(),
+                    reason: "must be a finite number > 0",
+                });
+            }
+        }
+        let c = self.min_dvl_confidence;
+        if !(0.0..=100.0).contains(&c) {
+            return Err(crate::core::ParamsError::OutOfRange {
+                key: "inputs.min_dvl_confidence",
+                value: c.to_string(),
+                reason: "must be in [0, 100] percent",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Fuses the latest attitude and depth with each DVL delta.
+#[derive(Debug, Clone)]
+pub struct InputFuser {
+    params: InputParams,
+    attitude: Option<(u64, UnitQuaternion<f64>)>,
+    depth: Option<(u64, f64)>,
+    last_odometry_us: Option<u64>,
+    /// Refused inputs by reason.
+    pub rejected: BTreeMap<&'static str, usize>,
+}
+
+impl InputFuser {
+    /// A fuser with its settings.
+    pub fn new(params: InputParams) -> Self {
+        Self { params, attitude: None, depth: None, last_odometry_us: None, rejected: BTreeMap::new() }
+    }
+
+    fn reject(&mut self, reason: &'static str) -> Option<OdometryInput> {
+        *self.rejected.entry(reason).or_default() += 1;
+        None
+    }
+
+    /// Takes one message received at `t_us`; returns an odometry sample when a DVL delta completes one.
+    pub fn on_message(&mut self, t_us: u64, message: &MavMessage) -> Option<OdometryInput> {
+        match message {
+            MavMessage::ATTITUDE(a) => {
+                let v = [a.roll, a.pitch, a.yaw];
+                if !v.iter().all(|x| x.is_finite()) {
+                    return self.reject("attitude not finite");
+                }
+                let q = UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64);
+                self.attitude = Some((t_us, q));
+                None
+            }
+            MavMessage::ATTITUDE_QUATERNION(a) => {
+                let v = [a.q1, a.q2, a.q3, a.q4];
+                let norm = v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+                if !v.iter().all(|x| x.is_finite()) || !(0.9..1.1).contains(&norm) {
+                    return self.reject("attitude quaternion not a unit quaternion");
+                }
+                let q = nalgebra::Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
+                self.attitude = Some((t_us, UnitQuaternion::from_quaternion(q)));
+                None
+            }
+            MavMessage::SCALED_PRESSURE2(p) => {
+                let hpa = p.press_abs as f64;
+                if !hpa.is_finite() || !(500.0..=40_000.0).contains(&hpa) {
+                    return self.reject("pressure absurd");
+                }
+                let depth =
+                    (hpa - self.params.surface_pressure_hpa) * 100.0 / (self.params.water_density_kgpm3 * 9.80665);
+                self.depth = Some((t_us, depth));
+                None
+            }
+            MavMessage::VISION_POSITION_DELTA(d) => {
+                let delta =
+                    Vector3::new(d.position_delta[0] as f64, d.position_delta[1] as f64, d.position_delta[2] as f64);
+                if !delta.iter().all(|x| x.is_finite()) || !d.confidence.is_finite() {
+                    return self.reject("dvl delta not finite");
+                }
+                if (d.confidence as f64) < self.params.min_dvl_confidence {
+                    return self.reject("dvl confidence low");
+                }
+                let dt_s = d.time_delta_usec as f64 * 1e-6;
+                if !(dt_s > 0.0 && dt_s <= 2.0) {
+                    return self.reject("dvl time delta absurd");
+                }
+                if delta.norm() / dt_s > self.params.max_speed_mps {
+                    return self.reject("dvl speed absurd");
+                }
+                if self.last_odometry_us.is_some_and(|prev| t_us <= prev) {
+                    return self.reject("dvl out of order");
+                }
+                let Some((t_att, attitude)) = self.attitude else {
+                    return self.reject("dvl before any attitude");
+                };
+                if t_us.abs_diff(t_att) as f64 * 1e-6 > self.params.max_attitude_age_s {
+                    return self.reject("attitude stale");
+                }
+                let depth_m = self
+                    .depth
+                    .filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s)
+                    .map(|(_, d)| d);
+                self.last_odometry_us = Some(t_us);
+                Some(OdometryInput { t_us, motion: BodyMotion::Delta(delta), ned_from_body: attitude, depth_m })
+            }
+            _ => None,
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! `hippo3d replay` on dives recorded by the simulator (its binary, built with the workspace: `make test` does).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn sitl_binary() -> PathBuf {
+    // target/<profile>/deps/replay-… → target/<profile>/hippo3d-sitl
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap();
+    let bin = dir.join("hippo3d-sitl");
+    assert!(bin.exists(), "{} is missing: build the workspace first (`make test` does)", bin.display());
+    bin
+}
+
+fn dive(tag: &str) -> PathBuf {
+    let out = std::env::temp_dir().join(format!("hippo3d-replay-{tag}-{}", std::process::id()));
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/short.toml");
+    let run = Command::new(sitl_binary())
+        .args(["generate", "--no-frames", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    out
+}
+
+fn replay(tlog: &Path, trajectory: &Path) -> serde_json::Value {
+    let run = Command::new(env!("CARGO_BIN_EXE_hippo3d"))
+        .arg("replay")
+        .arg(tlog)
+        .arg("--trajectory")
+        .arg(trajectory)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    serde_json::from_slice(&run.stdout).unwrap()
+}
+
+fn load_tum(path: &Path) -> Vec<[f64; 8]> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect::<Vec<f64>>().try_into().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_sitl_dive_replays_deterministically_and_follows_the_truth() {
+    let dir = dive("det");
+    let a = replay(&dir.join("dive.tlog"), &dir.join("a.tum"));
+    let b = replay(&dir.join("dive.tlog"), &dir.join("b.tum"));
+    assert_eq!(std::fs::read(dir.join("a.tum")).unwrap(), std::fs::read(dir.join("b.tum")).unwrap());
+    assert_eq!(a["steps"], b["steps"]);
+    assert_eq!(a["corrupt_records"], 0);
+    assert!(a["steps"].as_u64().unwrap() > 400, "{a}");
+    assert!(a["messages"]["VISION_POSITION_DELTA"].as_u64().unwrap() > 400);
+    // Dead reckoning on DVL + attitude + depth stays near the truth (the 3 s DVL dropout costs about 1 m).
+    let truth = load_tum(&dir.join("truth.tum"));
+    let est = load_tum(&dir.join("a.tum"));
+    let mut sq = 0.0;
+    for e in &est {
+        let i = truth.partition_point(|t| t[0] < e[0]).min(truth.len() - 1);
+        sq += (1..4).map(|k| (e[k] - truth[i][k]).powi(2)).sum::<f64>();
+    }
+    let ate = (sq / est.len() as f64).sqrt();
+    assert!(ate < 1.5, "ATE {ate:.2} m");
+}
+
+#[test]
+fn corrupt_and_truncated_tlogs_replay_with_the_records_counted() {
+    let dir = dive("bad");
+    let mut bytes = std::fs::read(dir.join("dive.tlog")).unwrap();
+    let n = bytes.len();
+    for i in (n / 3..n / 3 + 400).step_by(7) {
+        bytes[i] ^= 0xA5;
+    }
+    bytes.truncate(n - 17);
+    let bad = dir.join("bad.tlog");
+    std::fs::write(&bad, &bytes).unwrap();
+    let clean = replay(&dir.join("dive.tlog"), &dir.join("clean.tum"));
+    let summary = replay(&bad, &dir.join("bad.tum"));
+    let corrupt = summary["corrupt_records"].as_u64().unwrap();
+    assert!(corrupt >= 2, "corrupt records counted: {summary}");
+    let (s_bad, s_clean) = (summary["steps"].as_u64().unwrap(), clean["steps"].as_u64().unwrap());
+    assert!(s_bad > s_clean * 9 / 10 && s_bad <= s_clean, "{s_bad} of {s_clean} steps survive");
+}
+
+#[test]
+fn replay_errors_are_clear() {
+    let run = Command::new(env!("CARGO_BIN_EXE_hippo3d")).args(["replay", "/nonexistent.tlog"]).output().unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("/nonexistent.tlog") && !err.contains("panicked"), "{err}");
+}
