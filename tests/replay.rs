@@ -57,7 +57,9 @@ fn a_sitl_dive_replays_deterministically_and_follows_the_truth() {
     assert_eq!(a["corrupt_records"], 0);
     assert!(a["steps"].as_u64().unwrap() > 400, "{a}");
     assert!(a["messages"]["VISION_POSITION_DELTA"].as_u64().unwrap() > 400);
-    // Dead reckoning on DVL + attitude + depth stays near the truth (the 3 s DVL dropout costs about 1 m).
+    // Dead reckoning on DVL + attitude + depth stays near the truth; the 3 s loss of bottom lock is bridged with the
+    // last velocity (without it the motion during the gap, about 1 m, would be lost).
+    assert_eq!(a["dvl_gaps_bridged"], 1, "{a}");
     let truth = load_tum(&dir.join("truth.tum"));
     let est = load_tum(&dir.join("a.tum"));
     let mut sq = 0.0;
@@ -66,7 +68,7 @@ fn a_sitl_dive_replays_deterministically_and_follows_the_truth() {
         sq += (1..4).map(|k| (e[k] - truth[i][k]).powi(2)).sum::<f64>();
     }
     let ate = (sq / est.len() as f64).sqrt();
-    assert!(ate < 1.5, "ATE {ate:.2} m");
+    assert!(ate < 0.3, "ATE {ate:.2} m");
 }
 
 #[test]

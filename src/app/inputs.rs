@@ -25,6 +25,9 @@ pub struct InputParams {
     pub min_dvl_confidence: f64,
     /// Speeds above this are refused as absurd, metres per second.
     pub max_speed_mps: f64,
+    /// A DVL gap (bottom lock lost: no message at all) up to this long is bridged by holding the last body velocity;
+    /// longer gaps are not, seconds.
+    pub max_dvl_gap_bridge_s: f64,
 }
 
 impl Default for InputParams {
@@ -36,6 +39,7 @@ impl Default for InputParams {
             max_depth_age_s: 1.0,
             min_dvl_confidence: 0.0,
             max_speed_mps: 5.0,
+            max_dvl_gap_bridge_s: 5.0,
         }
     }
 }
@@ -49,6 +53,7 @@ impl InputParams {
             ("inputs.max_attitude_age_s", self.max_attitude_age_s),
             ("inputs.max_depth_age_s", self.max_depth_age_s),
             ("inputs.max_speed_mps", self.max_speed_mps),
+            ("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(crate::core::ParamsError::OutOfRange {
@@ -77,6 +82,12 @@ pub struct InputFuser {
     attitude: Option<(u64, UnitQuaternion<f64>)>,
     depth: Option<(u64, f64)>,
     last_odometry_us: Option<u64>,
+    /// The last DVL body velocity, m/s.
+    last_velocity_body: Option<Vector3<f64>>,
+    /// DVL gaps bridged, and the time bridged, seconds.
+    pub gaps_bridged: usize,
+    /// See `gaps_bridged`.
+    pub bridged_s: f64,
     /// Refused inputs by reason.
     pub rejected: BTreeMap<&'static str, usize>,
 }
@@ -84,7 +95,16 @@ pub struct InputFuser {
 impl InputFuser {
     /// A fuser with its settings.
     pub fn new(params: InputParams) -> Self {
-        Self { params, attitude: None, depth: None, last_odometry_us: None, rejected: BTreeMap::new() }
+        Self {
+            params,
+            attitude: None,
+            depth: None,
+            last_odometry_us: None,
+            last_velocity_body: None,
+            gaps_bridged: 0,
+            bridged_s: 0.0,
+            rejected: BTreeMap::new(),
+        }
     }
 
     fn reject(&mut self, reason: &'static str) -> Option<OdometryInput> {
@@ -153,10 +173,28 @@ impl InputFuser {
                     .depth
                     .filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s)
                     .map(|(_, d)| d);
+                // After a loss of bottom lock the first delta covers only the DVL's last ping: the motion during the
+                // gap is in no message. Bridge a short gap with the last body velocity rather than assume a stop.
+                let mut delta = delta;
+                if let (Some(prev), Some(v)) = (self.last_odometry_us, self.last_velocity_body) {
+                    let gap_s = (t_us - prev) as f64 * 1e-6 - dt_s;
+                    if gap_s > 0.5 * dt_s && gap_s <= self.params.max_dvl_gap_bridge_s {
+                        delta += v * gap_s;
+                        self.gaps_bridged += 1;
+                        self.bridged_s += gap_s;
+                    } else if gap_s > self.params.max_dvl_gap_bridge_s {
+                        *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
+                    }
+                }
+                self.last_velocity_body = Some(delta_velocity(&d.position_delta, dt_s));
                 self.last_odometry_us = Some(t_us);
                 Some(OdometryInput { t_us, motion: BodyMotion::Delta(delta), ned_from_body: attitude, depth_m })
             }
             _ => None,
         }
     }
+}
+
+fn delta_velocity(delta: &[f32; 3], dt_s: f64) -> Vector3<f64> {
+    Vector3::new(delta[0] as f64, delta[1] as f64, delta[2] as f64) / dt_s
 }

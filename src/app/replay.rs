@@ -24,6 +24,10 @@ pub struct ReplaySummary {
     pub rejected_inputs: BTreeMap<String, usize>,
     /// Inputs the core refused.
     pub core_rejections: usize,
+    /// DVL gaps bridged by holding the last velocity, and the time bridged, seconds.
+    pub dvl_gaps_bridged: usize,
+    /// See `dvl_gaps_bridged`.
+    pub dvl_bridged_s: f64,
     /// Odometry steps.
     pub steps: usize,
     /// Experiences at the end.
@@ -70,6 +74,8 @@ pub fn replay(tlog: &Path, params: &Params, inputs: &InputParams) -> Result<(Rep
         }
     }
     summary.corrupt_records = reader.corrupt_records;
+    summary.dvl_gaps_bridged = fuser.gaps_bridged;
+    summary.dvl_bridged_s = fuser.bridged_s;
     summary.rejected_inputs = fuser.rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     summary.experiences = slam.experience_map().map_or(0, |m| m.experiences().len());
     summary.duration_s = match (first, last) {
