@@ -76,6 +76,9 @@ pub struct Options {
     pub duration_s: Option<f64>,
     /// Write camera frames here as they are taken.
     pub frames_out: Option<PathBuf>,
+    /// Also serve the Water Linked DVL TCP JSON protocol (`velocity` reports, one JSON object per line) on this
+    /// address, e.g. `127.0.0.1:16171` (port 0: ephemeral; announced as `wl-dvl HOST:PORT`).
+    pub wl_dvl: Option<String>,
     /// Faults.
     pub faults: Faults,
 }
@@ -266,7 +269,16 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     let truth = vehicle::fly(scenario);
     let mut streams = Streams::new(scenario, &truth);
     let (mut socket, description) = Socket::open(link)?;
+    let mut wl = match &options.wl_dvl {
+        Some(addr) => Some(WaterLinked::open(addr)?),
+        None => None,
+    };
+    let description = match &wl {
+        Some(w) => format!("{description} wl-dvl {}", w.local),
+        None => description,
+    };
     on_listening(&description);
+    let mut next_wl_invalid_s = 0.0;
     let end_s = options.duration_s.unwrap_or(f64::INFINITY).min(streams.end_s());
     let frames = options.frames_out.as_ref().map(|dir| FrameWriter::start(scenario, dir.clone()));
     let mut next_frame_s = 0.0;
@@ -307,7 +319,23 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
         socket.service();
         let mut out = Vec::new();
         for m in streams.emit_until(now) {
+            if let (Some(w), MavMessage::VISION_POSITION_DELTA(d)) = (&mut wl, &m.message) {
+                let i = ((m.t_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
+                w.velocity_report(scenario, m.t_s, d, scenario.seabed_depth_m - truth[i].position_ned.z, true);
+            }
             out.push((m.component, m.message));
+        }
+        if let Some(w) = &mut wl {
+            w.service();
+            // Without bottom lock the DVL still reports, with velocity_valid false.
+            let i = ((now * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
+            let altitude = scenario.seabed_depth_m - truth[i].position_ned.z;
+            if now >= next_wl_invalid_s {
+                next_wl_invalid_s = now + 1.0 / scenario.sensors.dvl.rate_hz;
+                if streams.dvl_off || !crate::sensors::dvl_locked(scenario, now, altitude) {
+                    w.velocity_report(scenario, now, &Default::default(), altitude, false);
+                }
+            }
         }
         if let (Some(frames), true) = (&frames, scenario.camera.enabled) {
             while next_frame_s <= now {
@@ -569,5 +597,60 @@ impl FrameWriter {
     fn finish(mut self) -> usize {
         self.tx = None;
         self.done.join().unwrap_or(0)
+    }
+}
+
+/// The Water Linked DVL TCP JSON protocol: every connected client gets one JSON object per line.
+struct WaterLinked {
+    listener: TcpListener,
+    clients: Vec<TcpStream>,
+    local: SocketAddr,
+}
+
+impl WaterLinked {
+    fn open(addr: &str) -> Result<Self> {
+        let listener = TcpListener::bind(addr).with_context(|| format!("listening for DVL clients on {addr}"))?;
+        listener.set_nonblocking(true)?;
+        let local = listener.local_addr()?;
+        Ok(Self { listener, clients: Vec::new(), local })
+    }
+
+    fn service(&mut self) {
+        while let Ok((s, _)) = self.listener.accept() {
+            let _ = s.set_nodelay(true);
+            self.clients.push(s);
+        }
+    }
+
+    /// A `velocity` report: body-frame velocity (m/s), figure of merit, covariance, altitude, validity, times (µs).
+    fn velocity_report(
+        &mut self,
+        scenario: &Scenario,
+        t_s: f64,
+        d: &mavlink::dialects::ardupilotmega::VISION_POSITION_DELTA_DATA,
+        altitude_m: f64,
+        valid: bool,
+    ) {
+        self.service();
+        let dt = (d.time_delta_usec as f64 * 1e-6).max(1e-6);
+        let v = if valid { d.position_delta.map(|x| x as f64 / dt) } else { [0.0; 3] };
+        let sigma = scenario.sensors.dvl.noise_mps.max(1e-4);
+        let var = sigma * sigma;
+        let t_us = unix_us(scenario, t_s);
+        let report = serde_json::json!({
+            "time": (1000.0 * dt * 100.0).round() / 100.0,
+            "vx": v[0], "vy": v[1], "vz": v[2],
+            "fom": if valid { sigma } else { 1.0 },
+            "covariance": [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]],
+            "altitude": if valid { altitude_m } else { -1.0 },
+            "velocity_valid": valid,
+            "status": 0,
+            "format": "json_v3.1",
+            "type": "velocity",
+            "time_of_validity": t_us,
+            "time_of_transmission": t_us + 20_000,
+        });
+        let line = format!("{report}\n");
+        self.clients.retain_mut(|c| c.write_all(line.as_bytes()).is_ok());
     }
 }

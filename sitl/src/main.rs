@@ -49,6 +49,9 @@ enum Command {
         /// Write the report as JSON here too.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Also serve the Water Linked DVL TCP JSON protocol here (e.g. 127.0.0.1:16171; port 0: ephemeral).
+        #[arg(long, value_name = "HOST:PORT")]
+        wl_dvl: Option<String>,
         /// Fault: drop the link at T seconds for N seconds (T:N).
         #[arg(long, value_name = "T:N")]
         drop_link: Option<String>,
@@ -89,6 +92,7 @@ fn main() -> Result<()> {
             frames_out,
             duration,
             report,
+            wl_dvl,
             drop_link,
             stop_dvl_at,
             reboot_at,
@@ -105,6 +109,7 @@ fn main() -> Result<()> {
             let options = live::Options {
                 duration_s: duration,
                 frames_out,
+                wl_dvl,
                 faults: live::Faults { drop_link, stop_dvl_at, reboot_at, malformed_every },
             };
             let result = live::run(&parsed, &link, &options, |addr| {

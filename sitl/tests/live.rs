@@ -196,7 +196,7 @@ fn start_vehicle(link: &str, seconds: f64, faults: Faults) -> (String, std::thre
     let (tx, rx) = mpsc::channel();
     let link = Link::parse(link).unwrap();
     let handle = std::thread::spawn(move || {
-        let options = live::Options { duration_s: Some(seconds), frames_out: None, faults };
+        let options = live::Options { duration_s: Some(seconds), frames_out: None, wl_dvl: None, faults };
         live::run(&scenario(), &link, &options, |addr| tx.send(addr.to_string()).unwrap()).unwrap()
     });
     (rx.recv_timeout(Duration::from_secs(10)).unwrap(), handle)
@@ -285,4 +285,46 @@ fn a_dropped_link_and_a_reboot() {
     assert_eq!(dvl_after_stop, 0, "the DVL stopped");
     let back = boot_ms.windows(2).any(|w| w[1].1 < w[0].1);
     assert!(back, "time_boot_ms restarts at the reboot");
+}
+
+#[test]
+fn the_water_linked_dvl_protocol_serves_velocity_reports() {
+    use std::io::{BufRead, BufReader};
+    let (tx, rx) = mpsc::channel();
+    let vehicle = std::thread::spawn(move || {
+        let options = live::Options {
+            duration_s: Some(2.5),
+            frames_out: None,
+            wl_dvl: Some("127.0.0.1:0".into()),
+            faults: Faults { stop_dvl_at: Some(1.6), ..Faults::default() },
+        };
+        live::run(&scenario(), &Link::parse("udpin:127.0.0.1:0").unwrap(), &options, |a| {
+            tx.send(a.to_string()).unwrap()
+        })
+        .unwrap()
+    });
+    let announced = rx.recv_timeout(Duration::from_secs(10)).unwrap();
+    let wl = announced.split("wl-dvl ").nth(1).expect("the DVL address is announced");
+    let stream = TcpStream::connect(wl).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut valid = Vec::new();
+    let mut invalid = 0;
+    for line in BufReader::new(stream).lines() {
+        let Ok(line) = line else { break };
+        let v: serde_json::Value = serde_json::from_str(&line).expect("one JSON object per line");
+        assert_eq!(v["type"], "velocity");
+        assert!(v["time_of_validity"].as_u64().unwrap() > 1_700_000_000_000_000, "UNIX µs");
+        if v["velocity_valid"].as_bool().unwrap() {
+            let speed = ["vx", "vy", "vz"].iter().map(|k| v[k].as_f64().unwrap().powi(2)).sum::<f64>().sqrt();
+            valid.push(speed);
+            assert!(v["altitude"].as_f64().unwrap() > 2.0);
+        } else {
+            invalid += 1;
+        }
+    }
+    vehicle.join().unwrap();
+    assert!(valid.len() >= 5, "{} valid reports at 5 Hz", valid.len());
+    let last = *valid.last().unwrap();
+    assert!((last - 0.4).abs() < 0.08, "the vehicle cruises at 0.4 m/s: {last:.3}");
+    assert!(invalid >= 2, "invalid reports after the DVL stops: {invalid}");
 }
