@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use crate::scenario::Scenario;
-use crate::vehicle::TruthSample;
+use crate::vehicle::{wrap_pi, TruthSample};
 
 /// The autopilot's component id.
 pub const AUTOPILOT_COMPONENT: u8 = 1;
@@ -358,11 +358,6 @@ pub fn messages(s: &Scenario, truth: &[TruthSample]) -> Vec<Timed> {
     let mut streams = Streams::new(s, truth);
     let end = streams.end_s();
     streams.emit_until(end)
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI
 }
 
 /// Whether the DVL holds bottom lock at time `t` and altitude `altitude_m`.

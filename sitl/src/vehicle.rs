@@ -27,14 +27,9 @@ impl TruthSample {
     }
 }
 
-fn wrap_pi(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI;
-    if r <= -std::f64::consts::PI {
-        r + t
-    } else {
-        r
-    }
+/// An angle wrapped to [−π, π), radians.
+pub(crate) fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 /// Flies the whole scenario and returns the truth at the truth rate.

@@ -16,7 +16,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::params::ExperienceMapParams;
-use super::pose_cells::{wrapped_delta, CellCoord};
+use super::pose_cells::{cell_distance, wrapped_delta, CellCoord};
 
 /// One experience.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -137,13 +137,7 @@ impl ExperienceMap {
 
     /// Wrapped 4-D pose-cell distance, cells.
     pub fn cell_distance(&self, a: CellCoord, b: CellCoord) -> f64 {
-        let d = [
-            wrapped_delta(a.x, b.x, self.dims[0] as f64),
-            wrapped_delta(a.y, b.y, self.dims[1] as f64),
-            wrapped_delta(a.z, b.z, self.dims[2] as f64),
-            wrapped_delta(a.yaw, b.yaw, self.dims[3] as f64),
-        ];
-        d.iter().map(|v| v * v).sum::<f64>().sqrt()
+        cell_distance(a, b, self.dims)
     }
 
     /// The body's pose relative to experience `id` when the vehicle recognises it: the wrapped pose-cell offset of

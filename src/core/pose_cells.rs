@@ -282,18 +282,20 @@ impl PoseCells {
             buf.resize(total, 0.0);
         }
 
-        // Gather the activity into the box.
-        for_each_box_cell(&lists, strides, |local, global| self.box_a[local] = self.activity[global]);
-
-        // Excitation, then inhibition of the excited activity: four wrapped 1-D convolutions each.
-        let excite_taps = TapTable::new(&lists, dims, self.excite.radius());
-        let inhibit_taps = TapTable::new(&lists, dims, self.inhibit.radius());
-        let (a, b, c) = (&mut self.box_a, &mut self.box_b, &mut self.box_c);
         // Box-local index lists: `all` per axis, and the support (where the input is non-zero).
         let all: [Vec<u16>; AXES] = shape.map(|n| (0..n as u16).collect());
         let support_local: [Vec<u16>; AXES] = std::array::from_fn(|ax| {
             (0..shape[ax] as u16).filter(|&i| self.support.mask[ax][lists[ax][i as usize] as usize]).collect()
         });
+        let global = |c4: [usize; AXES]| (0..AXES).map(|ax| lists[ax][c4[ax]] as usize * strides[ax]).sum::<usize>();
+
+        // Gather the activity into the (zeroed) box: only the support can be non-zero.
+        for_each_local(&support_local, box_strides, |i, c4| self.box_a[i] = self.activity[global(c4)]);
+
+        // Excitation, then inhibition of the excited activity: four wrapped 1-D convolutions each.
+        let excite_taps = TapTable::new(&lists, dims, self.excite.radius());
+        let inhibit_taps = TapTable::new(&lists, dims, self.inhibit.radius());
+        let (a, b, c) = (&mut self.box_a, &mut self.box_b, &mut self.box_c);
 
         // Excitation: each pass spreads along its own axis only, so a pass need only visit the lines whose other
         // coordinates are where its input can be non-zero. a (p) → b → a → b → a (e).
@@ -545,12 +547,6 @@ impl PoseCells {
         CellCoord { x, y, z, yaw }
     }
 
-    /// Wrapped 4-D distance between two points of the network, cells.
-    pub fn distance(&self, a: CellCoord, b: CellCoord) -> f64 {
-        let (a, b) = (a.as_array(), b.as_array());
-        (0..AXES).map(|i| wrapped_delta(a[i], b[i], self.dims[i] as f64).powi(2)).sum::<f64>().sqrt()
-    }
-
     /// The active cells, strongest first, as (flat index, activity / max) — at most `max_entries`, each at least
     /// `min_fraction` of the maximum. Ties keep the lower index first.
     pub fn strongest_cells(&self, min_fraction: f64, max_entries: usize) -> Vec<(u32, f32)> {
@@ -594,6 +590,12 @@ impl std::fmt::Debug for PoseCells {
             .field("centre", &self.decode())
             .finish_non_exhaustive()
     }
+}
+
+/// Wrapped 4-D distance between two points of a network of size `dims`, cells.
+pub fn cell_distance(a: CellCoord, b: CellCoord, dims: [usize; AXES]) -> f64 {
+    let (a, b) = (a.as_array(), b.as_array());
+    (0..AXES).map(|i| wrapped_delta(a[i], b[i], dims[i] as f64).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Wrapped difference a − b on a ring of length n, in (−n/2, n/2].
@@ -658,23 +660,6 @@ fn for_each_cell(support: &Support, strides: [usize; AXES], mut f: impl FnMut(us
 
 fn clear_region(buf: &mut [f32], support: &Support, strides: [usize; AXES]) {
     for_each_cell(support, strides, |i| buf[i] = 0.0);
-}
-
-/// Visits every cell of the box spanned by `lists` (x fastest) with its box index and its network index.
-fn for_each_box_cell(lists: &[Vec<u16>; AXES], strides: [usize; AXES], mut f: impl FnMut(usize, usize)) {
-    let mut local = 0;
-    for &k in &lists[3] {
-        for &z in &lists[2] {
-            let plane = k as usize * strides[3] + z as usize * strides[2];
-            for &y in &lists[1] {
-                let row = plane + y as usize * strides[1];
-                for &x in &lists[0] {
-                    f(local, row + x as usize);
-                    local += 1;
-                }
-            }
-        }
-    }
 }
 
 /// Per axis, for each box index o and tap t, the box index of the source cell `list[o] + t − r` (wrapped), or
