@@ -40,22 +40,33 @@ pub struct ProgramParams {
     pub slam: crate::core::Params,
     /// How autopilot messages become core inputs.
     pub inputs: crate::app::inputs::InputParams,
+    /// The companion's link behaviour and output.
+    pub companion: crate::app::companion::CompanionParams,
+}
+
+/// Removes `[name]` from `table` and parses it (defaults when absent).
+fn take_section<T: DeserializeOwned + Default>(
+    table: &mut toml::Table,
+    name: &str,
+) -> Result<T, crate::core::ParamsError> {
+    match table.remove(name) {
+        Some(v) => v.try_into().map_err(|e: toml::de::Error| crate::core::ParamsError::Parse(format!("[{name}]: {e}"))),
+        None => Ok(T::default()),
+    }
 }
 
 impl ProgramParams {
-    /// Parses a parameter file: `[inputs]` for the input settings, every other section for the core. Unknown keys
-    /// and out-of-range values are errors naming the key.
+    /// Parses a parameter file: `[inputs]` for the input settings, `[companion]` for the link and output, every
+    /// other section for the core. Unknown keys and out-of-range values are errors naming the key.
     pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
         use crate::core::ParamsError;
         let mut table: toml::Table = toml::from_str(text).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        let inputs = match table.remove("inputs") {
-            Some(v) => v.try_into().map_err(|e: toml::de::Error| ParamsError::Parse(format!("[inputs]: {e}")))?,
-            None => Default::default(),
-        };
-        let inputs: crate::app::inputs::InputParams = inputs;
+        let inputs: crate::app::inputs::InputParams = take_section(&mut table, "inputs")?;
         inputs.validate()?;
+        let companion: crate::app::companion::CompanionParams = take_section(&mut table, "companion")?;
+        companion.validate()?;
         let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs })
+        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion })
     }
 
     /// Reads a parameter file.

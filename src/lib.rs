@@ -2,11 +2,13 @@
 //! companion computer.
 //!
 //! - [`core`]: the pure, deterministic SLAM (pose cells, view cells, experience map).
-//! - [`app`]: the commands' wiring (benchmarks; later `run` and `replay`).
+//! - [`app`]: the commands' wiring: the companion logic, `run`, `replay`, the benchmarks.
 //! - [`config`]: loading parameter files.
-//! - [`mavlink`]: .tlog reading and the estimates' encoding (the link itself comes with `run`).
+//! - [`mavlink`]: .tlog reading, frame splitting and the estimates' encoding.
+//! - [`link`]: the MAVLink transports (UDP, TCP, serial) with reconnection, and the one clock of all inputs.
 
 pub mod app;
 pub mod config;
 pub mod core;
+pub mod link;
 pub mod mavlink;

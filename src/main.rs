@@ -6,8 +6,12 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use hippo3d::app::case_study_one::{self, Config};
-use hippo3d::app::replay;
+use hippo3d::app::companion::{AutopilotChoice, CompanionOptions, DvlSource, GeoOrigin};
+use hippo3d::app::replay::{self, ReplayOptions, ReplaySink};
+use hippo3d::app::run::{self, RunOptions};
 use hippo3d::config::{load_toml, ProgramParams};
+use hippo3d::link::{Clock, Link, LinkAddr};
+use hippo3d::mavlink::frames::encode_v2;
 
 #[derive(Parser)]
 #[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
@@ -18,17 +22,59 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Replay a recorded dive (.tlog) through the pipeline with log time as the clock, as fast as possible.
-    /// (Odometry only for now: camera frames, MCAP and --send come with the vision and MCAP issues.)
+    /// Run on the vehicle: read the autopilot's link, run Hippo 3D, send VISION_POSITION_ESTIMATE (until
+    /// SIGINT/SIGTERM).
+    Run {
+        /// The autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, tcpin:HOST:PORT or
+        /// serial:/dev/ttyACM0:115200. On BlueOS use a dedicated endpoint, e.g. tcpout:127.0.0.1:5777.
+        #[arg(long)]
+        link: String,
+        /// Parameter file (default: the built-in defaults, as params/default.toml).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Set the EKF origin: LAT,LON,ALT (degrees, degrees, metres). Without it the origin is left alone.
+        #[arg(long)]
+        origin: Option<String>,
+        /// Where DVL velocities come from: `mavlink` (VISION_POSITION_DELTA) or `wl:HOST:PORT` (a Water Linked
+        /// DVL's TCP JSON, port 16171).
+        #[arg(long, default_value = "mavlink")]
+        dvl: String,
+        /// ardupilot, px4, or auto (from the autopilot's HEARTBEAT).
+        #[arg(long, default_value = "auto")]
+        autopilot: String,
+        /// Also send ODOMETRY (331) (overrides companion.send_odometry).
+        #[arg(long)]
+        odometry: bool,
+        /// Stop by itself after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Print the end-of-session summary as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay a recorded dive (.tlog) through the same pipeline as `run`, with log time as the clock, as fast as
+    /// possible.
     Replay {
         /// The .tlog (8-byte big-endian UNIX µs + one MAVLink frame per record).
         tlog: PathBuf,
         /// Parameter file (default: the built-in defaults, as params/default.toml).
         #[arg(long)]
         params: Option<PathBuf>,
-        /// Write the published trajectory here (TUM format).
+        /// Write the published trajectory (the estimates sent) here (TUM format).
         #[arg(long)]
         trajectory: Option<PathBuf>,
+        /// Write the dead-reckoning trajectory here (TUM format).
+        #[arg(long)]
+        dead_reckoning: Option<PathBuf>,
+        /// Pace the replay to the log's real time (same estimates as the fast mode).
+        #[arg(long)]
+        realtime: bool,
+        /// Send the estimates (and heartbeats) to this link, e.g. udpout:127.0.0.1:14550.
+        #[arg(long)]
+        send: Option<String>,
+        /// ardupilot, px4, or auto: whose covariance encoding to use.
+        #[arg(long, default_value = "auto")]
+        autopilot: String,
         /// Print the summary as one JSON object.
         #[arg(long)]
         json: bool,
@@ -69,25 +115,86 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Replay { tlog, params, trajectory, json } => {
-            let params = match params {
-                Some(p) => ProgramParams::load(&p)?,
-                None => ProgramParams::default(),
+        Command::Run { link, params, origin, dvl, autopilot, odometry, duration, json } => {
+            let mut params = load_params(params.as_deref())?;
+            params.companion.send_odometry |= odometry;
+            let (dvl_source, wl_dvl) = parse_dvl(&dvl)?;
+            let options = RunOptions {
+                link: LinkAddr::parse(&link)?,
+                wl_dvl,
+                companion: CompanionOptions {
+                    autopilot: parse_autopilot(&autopilot)?,
+                    origin: origin.as_deref().map(GeoOrigin::parse).transpose().map_err(anyhow::Error::msg)?,
+                    dvl: dvl_source,
+                    passive: false,
+                },
+                duration_s: duration,
             };
-            let (summary, poses) = replay::replay(&tlog, &params.slam, &params.inputs)?;
+            if let Some(d) = duration.filter(|d| !(d.is_finite() && *d > 0.0)) {
+                bail!("--duration {d}: must be a positive number of seconds");
+            }
+            let summary = run::run(&params, options)?;
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                let c = &summary.companion;
+                println!(
+                    "{:.0} s: {} estimates sent, {} odometry steps, {} experiences, {} loop closures, {} resets, autopilot lost {} / regained {} / rebooted {}, {} bad frames",
+                    summary.duration_s,
+                    c.estimates,
+                    c.steps,
+                    summary.experiences,
+                    c.loop_closures,
+                    c.resets,
+                    c.autopilot_lost,
+                    c.autopilot_regained,
+                    c.autopilot_reboots,
+                    summary.bad_frames
+                );
+            }
+            Ok(())
+        }
+        Command::Replay { tlog, params, trajectory, dead_reckoning, realtime, send, autopilot, json } => {
+            let params = load_params(params.as_deref())?;
+            let options = ReplayOptions {
+                realtime,
+                companion: CompanionOptions { autopilot: parse_autopilot(&autopilot)?, ..Default::default() },
+            };
+            let (summary, output) = match send {
+                Some(addr) => {
+                    let addr = LinkAddr::parse(&addr)?;
+                    let runtime = tokio::runtime::Builder::new_multi_thread()
+                        .worker_threads(1)
+                        .enable_all()
+                        .build()
+                        .context("starting the async runtime")?;
+                    let link =
+                        runtime.block_on(Link::open(&addr, Clock::new())).with_context(|| format!("opening {addr}"))?;
+                    let mut sink = SendSink(link);
+                    let result = replay::replay(&tlog, &params, &options, &mut sink)?;
+                    runtime.block_on(sink.0.flush(std::time::Duration::from_secs(2)));
+                    result
+                }
+                None => replay::replay(&tlog, &params, &options, &mut ())?,
+            };
             if let Some(path) = &trajectory {
-                replay::write_tum(path, &poses)?;
+                replay::write_tum(path, &output.published)?;
+            }
+            if let Some(path) = &dead_reckoning {
+                replay::write_tum(path, &output.dead_reckoning)?;
             }
             if json {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {
                 println!(
-                    "{}: {:.0} s of log, {} odometry steps, {} experiences, {} loop closures, {} corrupt records, {:.0}× real time",
+                    "{}: {:.0} s of log, {} odometry steps, {} estimates, {} experiences, {} loop closures, {} resets, {} corrupt records, {:.0}× real time",
                     tlog.display(),
                     summary.duration_s,
                     summary.steps,
+                    summary.estimates,
                     summary.experiences,
                     summary.loop_closures,
+                    summary.resets,
                     summary.corrupt_records,
                     summary.real_time_factor
                 );
@@ -103,6 +210,46 @@ fn main() -> Result<()> {
         Command::Bench { bench: Bench::CaseStudyOne { seeds, wrong_template_rate, params, json, plot } } => {
             bench_case_study_one(&seeds, wrong_template_rate, &params, json, plot)
         }
+    }
+}
+
+fn load_params(path: Option<&std::path::Path>) -> Result<ProgramParams> {
+    match path {
+        Some(p) => ProgramParams::load(p),
+        None => Ok(ProgramParams::default()),
+    }
+}
+
+fn parse_autopilot(text: &str) -> Result<AutopilotChoice> {
+    Ok(match text {
+        "auto" => AutopilotChoice::Auto,
+        "ardupilot" | "ardusub" => AutopilotChoice::ArduPilot,
+        "px4" => AutopilotChoice::Px4,
+        other => bail!("--autopilot {other}: expected auto, ardupilot or px4"),
+    })
+}
+
+fn parse_dvl(text: &str) -> Result<(DvlSource, Option<String>)> {
+    if text == "mavlink" {
+        return Ok((DvlSource::Mavlink, None));
+    }
+    match text.strip_prefix("wl:") {
+        Some(addr) if addr.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()) => {
+            Ok((DvlSource::Direct, Some(addr.to_string())))
+        }
+        _ => bail!("--dvl {text}: expected `mavlink` or `wl:HOST:PORT` (Water Linked TCP JSON, port 16171)"),
+    }
+}
+
+/// `replay --send`: every frame the companion produces goes out on the link.
+struct SendSink(Link);
+
+impl ReplaySink for SendSink {
+    fn take(&mut self, _t_us: u64, drained: &hippo3d::app::companion::Drained) -> Result<()> {
+        for (header, message) in &drained.messages {
+            self.0.send_blocking(encode_v2(*header, message));
+        }
+        Ok(())
     }
 }
 

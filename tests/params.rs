@@ -1,6 +1,7 @@
 //! The parameter files: defaults in code equal `params/default.toml`; bad files get errors naming the key.
 
 use hippo3d::app::case_study_one;
+use hippo3d::app::companion::CompanionParams;
 use hippo3d::app::inputs::InputParams;
 use hippo3d::config::ProgramParams;
 use hippo3d::core::{Params, ParamsError};
@@ -17,8 +18,10 @@ fn default_toml_equals_the_defaults_in_code() {
     // Every key of the defaults is written in the file (not merely defaulted).
     let mut file: toml::Table = toml::from_str(&repo_file("params/default.toml")).unwrap();
     let inputs = file.remove("inputs").expect("an [inputs] section");
+    let companion = file.remove("companion").expect("a [companion] section");
     assert_eq!(toml::Value::Table(file), toml::Value::try_from(Params::default()).unwrap());
     assert_eq!(inputs, toml::Value::try_from(InputParams::default()).unwrap());
+    assert_eq!(companion, toml::Value::try_from(CompanionParams::default()).unwrap());
 }
 
 #[test]
@@ -80,4 +83,12 @@ fn out_of_range_values_are_errors_naming_the_key() {
 fn a_wrong_type_is_an_error_naming_the_key() {
     let err = Params::from_toml_str("[pose_cells]\nn_x = \"many\"\n").unwrap_err();
     assert!(err.to_string().contains("n_x"), "{err}");
+}
+
+#[test]
+fn companion_settings_are_checked_too() {
+    let err = ProgramParams::from_toml_str("[companion]\noutput_rate_hz = 100.0\n").unwrap_err();
+    assert!(err.to_string().contains("companion.output_rate_hz"), "{err}");
+    let err = ProgramParams::from_toml_str("[companion]\nreset_jump = 1.0\n").unwrap_err();
+    assert!(err.to_string().contains("reset_jump"), "{err}");
 }

@@ -100,14 +100,22 @@ pub struct Report {
     pub non_finite_estimates: usize,
     /// Estimates whose `usec` did not increase.
     pub non_increasing_usec: usize,
-    /// RMS horizontal+vertical position error of the estimates against the truth (relative to the start), metres.
+    /// RMS 3-D position error of the estimates against the truth, metres. Positions are taken relative to the first
+    /// estimate's (the companion cannot know where the vehicle was before it started); headings are absolute.
     pub rms_error_m: f64,
+    /// The same for dead reckoning over the same run and at the same times: the DVL deltas the vehicle sent,
+    /// rotated by the attitude it sent, summed; depth taken as exact (so this is horizontal error only), metres.
+    pub dead_reckoning_rms_m: f64,
     /// (system, component) ids of companion HEARTBEATs seen.
     pub heartbeat_senders: Vec<(u32, u8)>,
     /// SET_MESSAGE_INTERVAL requests accepted: (message id, interval µs).
     pub intervals_set: Vec<(u32, f32)>,
     /// TIMESYNC requests answered.
     pub timesyncs_answered: usize,
+    /// TIMESYNC requests sent (every 5 s, as PX4 does) and answers received (tc1 set, ts1 echoed).
+    pub timesync_requests: usize,
+    /// See `timesync_requests`.
+    pub timesync_replies: usize,
     /// Origin set (once per boot).
     pub origin_sets: usize,
     /// Origin requests refused (already set this boot).
@@ -296,7 +304,9 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     let mut dvl_stopped = false;
     let mut next_malformed = options.faults.malformed_every;
     let started = Instant::now();
-    let origin = truth[0].position_ned;
+    let mut dead_reckoning = DeadReckoning::default();
+    let mut next_timesync_s = 1.0;
+    let mut timesync_sent: Vec<i64> = Vec::new();
     loop {
         let now = started.elapsed().as_secs_f64();
         if now > end_s {
@@ -318,6 +328,13 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
         }
         socket.service();
         let mut out = Vec::new();
+        if now >= next_timesync_s {
+            next_timesync_s += 5.0;
+            let ts1 = (now * 1e9) as i64;
+            timesync_sent.push(ts1);
+            report.timesync_requests += 1;
+            out.push((1, MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1, target_system: 0, target_component: 0 })));
+        }
         for m in streams.emit_until(now) {
             if let (Some(w), MavMessage::VISION_POSITION_DELTA(d)) = (&mut wl, &m.message) {
                 let i = ((m.t_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
@@ -364,8 +381,9 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
                         first_last: &mut first_last,
                         square_error: &mut square_error,
                         truth: &truth,
-                        origin,
                         rate_hz: scenario.vehicle.truth_rate_hz,
+                        dead_reckoning: &mut dead_reckoning,
+                        timesync_sent: &timesync_sent,
                     },
                     &mut heartbeats,
                 );
@@ -379,6 +397,7 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
                     sequence: sequence[component as usize],
                 };
                 sequence[component as usize] = sequence[component as usize].wrapping_add(1);
+                dead_reckoning.on_sent(&message);
                 let mut frame = Vec::with_capacity(280);
                 if mavlink::write_v2_msg(&mut frame, header, &message).is_ok() {
                     socket.send(&frame);
@@ -405,6 +424,7 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     }
     if report.estimates > 0 {
         report.rms_error_m = (square_error / report.estimates as f64).sqrt();
+        report.dead_reckoning_rms_m = (dead_reckoning.square_error / report.estimates as f64).sqrt();
     }
     if let Some(frames) = frames {
         report.frames_written = frames.finish();
@@ -419,7 +439,8 @@ struct Estimates<'a> {
     first_last: &'a mut Option<(f64, f64)>,
     square_error: &'a mut f64,
     truth: &'a [TruthSample],
-    origin: nalgebra::Vector3<f64>,
+    dead_reckoning: &'a mut DeadReckoning,
+    timesync_sent: &'a [i64],
     rate_hz: f64,
 }
 
@@ -511,6 +532,9 @@ fn handle(
                 out.push((1, origin_message(o.latitude, o.longitude, o.altitude)));
             }
         }
+        MavMessage::TIMESYNC(t) if t.tc1 != 0 && est.timesync_sent.contains(&t.ts1) => {
+            report.timesync_replies += 1;
+        }
         MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
             report.timesyncs_answered += 1;
             out.push((
@@ -540,13 +564,52 @@ fn handle(
             *est.last_reset = Some(v.reset_counter);
             *est.first_last = Some(est.first_last.map_or((now, now), |(a, _)| (a, now)));
             let i = ((now * est.rate_hz).round() as usize).min(est.truth.len() - 1);
-            let truth = est.truth[i].position_ned - est.origin;
-            let e = nalgebra::Vector3::new(v.x as f64, v.y as f64, v.z as f64) - truth;
+            let truth = est.truth[i].position_ned;
+            let position = nalgebra::Vector3::new(v.x as f64, v.y as f64, v.z as f64);
+            let dr = &mut *est.dead_reckoning;
+            let mut dr_position = dr.position;
+            dr_position.z = truth.z;
+            let (origin_truth, origin_estimate, origin_dr) = *dr.origins.get_or_insert((truth, position, dr_position));
+            let truth = truth - origin_truth;
+            let e = (position - origin_estimate) - truth;
             if e.iter().all(|c| c.is_finite()) {
                 *est.square_error += e.norm_squared();
             }
+            dr.square_error += ((dr_position - origin_dr) - truth).norm_squared();
         }
         _ => {}
+    }
+}
+
+/// Dead reckoning from what the vehicle sent: each DVL delta rotated by the last attitude sent, summed.
+#[derive(Default)]
+struct DeadReckoning {
+    attitude: Option<nalgebra::UnitQuaternion<f64>>,
+    position: nalgebra::Vector3<f64>,
+    /// Truth, estimate and dead reckoning at the first estimate.
+    origins: Option<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)>,
+    square_error: f64,
+}
+
+impl DeadReckoning {
+    fn on_sent(&mut self, message: &MavMessage) {
+        match message {
+            MavMessage::ATTITUDE(a) => {
+                self.attitude =
+                    Some(nalgebra::UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64));
+            }
+            MavMessage::VISION_POSITION_DELTA(d) => {
+                if let Some(q) = self.attitude {
+                    let delta = nalgebra::Vector3::new(
+                        d.position_delta[0] as f64,
+                        d.position_delta[1] as f64,
+                        d.position_delta[2] as f64,
+                    );
+                    self.position += q * delta;
+                }
+            }
+            _ => {}
+        }
     }
 }
 

@@ -147,54 +147,66 @@ impl InputFuser {
             MavMessage::VISION_POSITION_DELTA(d) => {
                 let delta =
                     Vector3::new(d.position_delta[0] as f64, d.position_delta[1] as f64, d.position_delta[2] as f64);
-                if !delta.iter().all(|x| x.is_finite()) || !d.confidence.is_finite() {
+                if !d.confidence.is_finite() {
                     return self.reject("dvl delta not finite");
                 }
                 if (d.confidence as f64) < self.params.min_dvl_confidence {
                     return self.reject("dvl confidence low");
                 }
-                let dt_s = d.time_delta_usec as f64 * 1e-6;
-                if !(dt_s > 0.0 && dt_s <= 2.0) {
-                    return self.reject("dvl time delta absurd");
-                }
-                if delta.norm() / dt_s > self.params.max_speed_mps {
-                    return self.reject("dvl speed absurd");
-                }
-                if self.last_odometry_us.is_some_and(|prev| t_us <= prev) {
-                    return self.reject("dvl out of order");
-                }
-                let Some((t_att, attitude)) = self.attitude else {
-                    return self.reject("dvl before any attitude");
-                };
-                if t_us.abs_diff(t_att) as f64 * 1e-6 > self.params.max_attitude_age_s {
-                    return self.reject("attitude stale");
-                }
-                let depth_m = self
-                    .depth
-                    .filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s)
-                    .map(|(_, d)| d);
-                // After a loss of bottom lock the first delta covers only the DVL's last ping: the motion during the
-                // gap is in no message. Bridge a short gap with the last body velocity rather than assume a stop.
-                let mut delta = delta;
-                if let (Some(prev), Some(v)) = (self.last_odometry_us, self.last_velocity_body) {
-                    let gap_s = (t_us - prev) as f64 * 1e-6 - dt_s;
-                    if gap_s > 0.5 * dt_s && gap_s <= self.params.max_dvl_gap_bridge_s {
-                        delta += v * gap_s;
-                        self.gaps_bridged += 1;
-                        self.bridged_s += gap_s;
-                    } else if gap_s > self.params.max_dvl_gap_bridge_s {
-                        *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
-                    }
-                }
-                self.last_velocity_body = Some(delta_velocity(&d.position_delta, dt_s));
-                self.last_odometry_us = Some(t_us);
-                Some(OdometryInput { t_us, motion: BodyMotion::Delta(delta), ned_from_body: attitude, depth_m })
+                self.on_dvl_delta(t_us, delta, d.time_delta_usec as f64 * 1e-6)
             }
             _ => None,
         }
     }
-}
 
-fn delta_velocity(delta: &[f32; 3], dt_s: f64) -> Vector3<f64> {
-    Vector3::new(delta[0] as f64, delta[1] as f64, delta[2] as f64) / dt_s
+    /// Takes one DVL measurement received at `t_us`: the body-frame (FRD) translation `delta` (m) over the
+    /// DVL's last `dt_s` seconds (from VISION_POSITION_DELTA, or a direct DVL's velocity × its interval).
+    pub fn on_dvl_delta(&mut self, t_us: u64, delta: Vector3<f64>, dt_s: f64) -> Option<OdometryInput> {
+        if !delta.iter().all(|x| x.is_finite()) || !dt_s.is_finite() {
+            return self.reject("dvl delta not finite");
+        }
+        if !(dt_s > 0.0 && dt_s <= 2.0) {
+            return self.reject("dvl time delta absurd");
+        }
+        if delta.norm() / dt_s > self.params.max_speed_mps {
+            return self.reject("dvl speed absurd");
+        }
+        if self.last_odometry_us.is_some_and(|prev| t_us <= prev) {
+            return self.reject("dvl out of order");
+        }
+        let Some((t_att, attitude)) = self.attitude else {
+            return self.reject("dvl before any attitude");
+        };
+        if t_us.abs_diff(t_att) as f64 * 1e-6 > self.params.max_attitude_age_s {
+            return self.reject("attitude stale");
+        }
+        let depth_m =
+            self.depth.filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s).map(|(_, d)| d);
+        // After a loss of bottom lock the first delta covers only the DVL's last ping: the motion during the gap is
+        // in no message. Bridge a short gap with the last body velocity rather than assume a stop.
+        let mut bridged = delta;
+        if let (Some(prev), Some(v)) = (self.last_odometry_us, self.last_velocity_body) {
+            let gap_s = (t_us - prev) as f64 * 1e-6 - dt_s;
+            if gap_s > 0.5 * dt_s && gap_s <= self.params.max_dvl_gap_bridge_s {
+                bridged += v * gap_s;
+                self.gaps_bridged += 1;
+                self.bridged_s += gap_s;
+            } else if gap_s > self.params.max_dvl_gap_bridge_s {
+                *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
+            }
+        }
+        self.last_velocity_body = Some(delta / dt_s);
+        self.last_odometry_us = Some(t_us);
+        Some(OdometryInput { t_us, motion: BodyMotion::Delta(bridged), ned_from_body: attitude, depth_m })
+    }
+
+    /// The last DVL body velocity (FRD, m/s), for propagating the pose between odometry samples.
+    pub fn last_velocity_body(&self) -> Option<Vector3<f64>> {
+        self.last_velocity_body
+    }
+
+    /// The latest attitude and its time, µs.
+    pub fn latest_attitude(&self) -> Option<(u64, UnitQuaternion<f64>)> {
+        self.attitude
+    }
 }

@@ -1,6 +1,9 @@
 //! Wiring of the commands: the benchmarks (and, later, live `run` and deterministic `replay`).
 
 pub mod case_study_one;
+pub mod companion;
+pub mod dvl;
 pub mod inputs;
 pub mod plot;
 pub mod replay;
+pub mod run;

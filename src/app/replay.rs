@@ -1,16 +1,17 @@
-//! `hippo3d replay`: a recorded dive through the pipeline, with log time as the clock, as fast as possible.
+//! `hippo3d replay`: a recorded dive through the same companion logic as `run`, with log time as the clock, as fast
+//! as possible (or paced to real time with `realtime`); the same inputs give the same estimates.
 
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use mavlink::Message;
 use serde::Serialize;
 
-use super::inputs::{InputFuser, InputParams};
-use crate::core::{Hippo3d, MapEvent, Params};
+use super::companion::{Companion, CompanionOptions, Drained, Event};
+use crate::config::ProgramParams;
+use crate::core::StepOutput;
 use crate::mavlink::tlog::TlogReader;
 
 /// What a replay did.
@@ -20,6 +21,8 @@ pub struct ReplaySummary {
     pub messages: BTreeMap<String, usize>,
     /// Corrupt or truncated records skipped.
     pub corrupt_records: usize,
+    /// Records whose timestamp was off the log's time line (skipped).
+    pub bad_stamps: usize,
     /// Refused inputs by reason.
     pub rejected_inputs: BTreeMap<String, usize>,
     /// Inputs the core refused.
@@ -30,64 +33,141 @@ pub struct ReplaySummary {
     pub dvl_bridged_s: f64,
     /// Odometry steps.
     pub steps: usize,
+    /// View observations.
+    pub views: usize,
     /// Experiences at the end.
     pub experiences: usize,
     /// Loop closures.
     pub loop_closures: usize,
+    /// Estimates published, and resets announced in them.
+    pub estimates: usize,
+    /// See `estimates`.
+    pub resets: usize,
     /// Log time covered, seconds.
     pub duration_s: f64,
     /// Log time / wall time.
     pub real_time_factor: f64,
 }
 
-/// A published pose: (UNIX µs, map_from_body).
-pub type Published = (u64, nalgebra::Isometry3<f64>);
+/// Record stamps may step back this far (µs) …
+const MAX_BACKWARD_US: u64 = 1_000_000;
+/// … or forward this far before the next record must confirm them.
+const MAX_FORWARD_US: u64 = 5_000_000;
 
-/// Replays `tlog` through the SLAM (odometry only until the vision front end lands); returns the summary and the
-/// published trajectory.
-pub fn replay(tlog: &Path, params: &Params, inputs: &InputParams) -> Result<(ReplaySummary, Vec<Published>)> {
+/// A pose with its time: (UNIX µs, map_from_body or odom_from_body).
+pub type Stamped = (u64, nalgebra::Isometry3<f64>);
+
+/// What a replay produced besides its summary.
+#[derive(Debug, Default)]
+pub struct ReplayOutput {
+    /// The published estimates (what `run` would have sent).
+    pub published: Vec<Stamped>,
+    /// Dead reckoning at each odometry step.
+    pub dead_reckoning: Vec<Stamped>,
+    /// Events.
+    pub events: Vec<Event>,
+}
+
+/// Receives what the replay produces as it goes (frames to send, MCAP logging).
+pub trait ReplaySink {
+    /// Everything the companion produced up to `t_us`.
+    fn take(&mut self, t_us: u64, drained: &Drained) -> Result<()>;
+}
+
+impl ReplaySink for () {
+    fn take(&mut self, _: u64, _: &Drained) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// How to replay.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Pace the log to wall time (the estimates are the same as fast mode's).
+    pub realtime: bool,
+    /// Companion options (the replay is made passive: no commands).
+    pub companion: CompanionOptions,
+}
+
+/// Replays `tlog` through the companion; `sink` sees every output as it is made.
+pub fn replay(
+    tlog: &Path,
+    params: &ProgramParams,
+    options: &ReplayOptions,
+    sink: &mut dyn ReplaySink,
+) -> Result<(ReplaySummary, ReplayOutput)> {
     let bytes = std::fs::read(tlog).with_context(|| format!("reading {}", tlog.display()))?;
     let started = Instant::now();
-    let mut slam = Hippo3d::new(params.clone())?;
-    let mut fuser = InputFuser::new(inputs.clone());
+    let companion_options = CompanionOptions { passive: true, ..options.companion.clone() };
+    let mut companion =
+        Companion::new(params.slam.clone(), params.inputs.clone(), params.companion.clone(), companion_options)?;
     let mut summary = ReplaySummary::default();
+    let mut output = ReplayOutput::default();
     let mut reader = TlogReader::new(&bytes);
-    let mut published = Vec::new();
     let (mut first, mut last) = (None, None);
-    for record in reader.by_ref() {
-        first.get_or_insert(record.unix_us);
-        last = Some(record.unix_us);
-        *summary.messages.entry(record.message.message_name().to_string()).or_default() += 1;
-        if let Some(odometry) = fuser.on_message(record.unix_us, &record.message) {
-            match slam.step(&odometry) {
-                Ok(out) => {
-                    summary.steps += 1;
-                    summary.loop_closures +=
-                        out.events.iter().filter(|e| matches!(e, MapEvent::LoopClosure { .. })).count();
-                    published.push((out.t_us, out.map_from_body));
-                }
-                Err(e) => {
-                    summary.core_rejections += 1;
-                    tracing::debug!("core refused an input: {e}");
-                }
+    let mut collect = |companion: &mut Companion, t_us: u64, output: &mut ReplayOutput| -> Result<()> {
+        let drained = companion.drain();
+        sink.take(t_us, &drained)?;
+        output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
+        output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
+        output.events.extend(drained.events);
+        Ok(())
+    };
+    let records: Vec<_> = reader.by_ref().collect();
+    for (i, record) in records.iter().enumerate() {
+        let t_us = record.unix_us;
+        // A stamp far off the log's time line (a corrupted stamp that still looks like a date) is believed only if
+        // the next record agrees with it; otherwise the record is skipped and counted.
+        if let Some(prev) = last {
+            let plausible = |t: u64, from: u64| t + MAX_BACKWARD_US >= from && t <= from + MAX_FORWARD_US;
+            if !plausible(t_us, prev) && !records.get(i + 1).is_some_and(|next| plausible(next.unix_us, t_us)) {
+                summary.bad_stamps += 1;
+                continue;
             }
         }
+        // The companion's clock never goes backwards: a record stamped a little earlier than the last is taken at
+        // the last time (the fuser refuses out-of-order DVL data by its own stamps).
+        let t_us = last.map_or(t_us, |l: u64| t_us.max(l));
+        let t0 = *first.get_or_insert(t_us);
+        last = Some(t_us);
+        if options.realtime {
+            let due = Duration::from_micros(t_us - t0);
+            if let Some(wait) = due.checked_sub(started.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        use mavlink::Message;
+        *summary.messages.entry(record.message.message_name().to_string()).or_default() += 1;
+        companion.tick(t_us);
+        companion.on_mavlink(t_us, &record.header, &record.message);
+        collect(&mut companion, t_us, &mut output)?;
     }
+    if let Some(t_us) = last {
+        companion.shutdown(t_us);
+        collect(&mut companion, t_us, &mut output)?;
+    }
+    let stats = &companion.stats;
     summary.corrupt_records = reader.corrupt_records;
-    summary.dvl_gaps_bridged = fuser.gaps_bridged;
-    summary.dvl_bridged_s = fuser.bridged_s;
-    summary.rejected_inputs = fuser.rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
-    summary.experiences = slam.experience_map().map_or(0, |m| m.experiences().len());
+    summary.dvl_gaps_bridged = companion.fuser().gaps_bridged;
+    summary.dvl_bridged_s = companion.fuser().bridged_s;
+    summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+    summary.core_rejections = stats.core_rejections;
+    summary.steps = stats.steps;
+    summary.views = stats.views;
+    summary.loop_closures = stats.loop_closures;
+    summary.estimates = stats.estimates;
+    summary.resets = stats.resets;
+    summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
     summary.duration_s = match (first, last) {
         (Some(a), Some(b)) => (b - a) as f64 * 1e-6,
         _ => 0.0,
     };
     summary.real_time_factor = summary.duration_s / started.elapsed().as_secs_f64().max(1e-9);
-    Ok((summary, published))
+    Ok((summary, output))
 }
 
 /// Writes a trajectory in TUM format (`t x y z qx qy qz qw`, t in seconds).
-pub fn write_tum(path: &Path, poses: &[Published]) -> Result<()> {
+pub fn write_tum(path: &Path, poses: &[Stamped]) -> Result<()> {
     let mut w =
         std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
     for (t_us, pose) in poses {

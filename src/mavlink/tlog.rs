@@ -3,7 +3,9 @@
 //! and skipped by resynchronising one byte at a time; reading never panics on bad input.
 
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::MavHeader;
+
+use super::frames::{decode_frame, frame_len};
 
 /// One record.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,31 +39,15 @@ impl<'a> TlogReader<'a> {
         Self { bytes, pos: 0, in_corruption: false, corrupt_records: 0, skipped_bytes: 0 }
     }
 
-    /// The frame length at `at` from its header, if the bytes there start a frame that fits.
-    fn frame_len(&self, at: usize) -> Option<usize> {
-        let b = self.bytes;
-        match *b.get(at)? {
-            0xFD => {
-                let len = 12 + *b.get(at + 1)? as usize + if *b.get(at + 2)? & 1 == 1 { 13 } else { 0 };
-                (at + len <= b.len()).then_some(len)
-            }
-            0xFE => {
-                let len = 8 + *b.get(at + 1)? as usize;
-                (at + len <= b.len()).then_some(len)
-            }
-            _ => None,
-        }
-    }
-
     fn try_record(&self, at: usize) -> Option<(TlogRecord, usize)> {
         let stamp = self.bytes.get(at..at + 8)?;
         let unix_us = u64::from_be_bytes(stamp.try_into().ok()?);
         if !(MIN_UNIX_US..=MAX_UNIX_US).contains(&unix_us) {
             return None;
         }
-        let len = self.frame_len(at + 8)?;
-        let mut reader = MavlinkReader::new(&self.bytes[at + 8..at + 8 + len]);
-        let (header, message) = reader.read_any_message::<MavMessage>().ok()?;
+        let frame = &self.bytes[at + 8..];
+        let len = frame_len(frame).filter(|&len| len <= frame.len())?;
+        let (header, message) = decode_frame(&frame[..len])?;
         Some((TlogRecord { unix_us, header, message }, 8 + len))
     }
 }

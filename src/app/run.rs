@@ -1,0 +1,231 @@
+//! `hippo3d run`: the live companion. Tasks joined by bounded channels around the deterministic [`Companion`]:
+//! the link task (UDP/TCP/serial, reconnecting), a direct DVL reader when asked, and the main loop, which stamps
+//! nothing itself (inputs are stamped on one monotonic clock where they arrive) and ticks the companion every few
+//! milliseconds. Nothing here waits on the SLAM's output or the camera: a full queue drops, it does not block.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use tokio::io::AsyncBufReadExt;
+use tokio::sync::mpsc;
+
+use super::companion::{Companion, CompanionOptions, CompanionStats, Drained, Level};
+use super::dvl::{parse_line, DvlReport};
+use crate::config::ProgramParams;
+use crate::link::{Clock, Link, LinkAddr, LinkEvent};
+use crate::mavlink::frames::{encode_v2, FrameSplitter};
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The autopilot link.
+    pub link: LinkAddr,
+    /// A Water Linked DVL's TCP JSON address (`HOST:PORT`), read directly instead of VISION_POSITION_DELTA.
+    pub wl_dvl: Option<String>,
+    /// Companion options (autopilot kind, origin, DVL source).
+    pub companion: CompanionOptions,
+    /// Stop by itself after this long, seconds (tests; default: until SIGINT/SIGTERM).
+    pub duration_s: Option<f64>,
+}
+
+/// What a session did, printed at the end.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RunSummary {
+    /// Seconds run.
+    pub duration_s: f64,
+    /// Companion counters.
+    pub companion: CompanionStats,
+    /// Frames that did not parse.
+    pub bad_frames: usize,
+    /// Frames dropped on a full send queue.
+    pub send_drops: usize,
+    /// Link connections that went down.
+    pub link_downs: usize,
+    /// DVL reports read directly, and lines that were not reports.
+    pub dvl_reports: usize,
+    /// See `dvl_reports`.
+    pub dvl_bad_lines: usize,
+    /// Inputs refused, by reason.
+    pub rejected_inputs: std::collections::BTreeMap<String, usize>,
+    /// Experiences in the map at the end.
+    pub experiences: usize,
+}
+
+/// Runs the companion until SIGINT/SIGTERM (or `duration_s`), then stops sending, says so and returns.
+pub fn run(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(run_async(params, options))
+}
+
+enum DvlMessage {
+    Report(DvlReport),
+    BadLine(String),
+}
+
+async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
+    let clock = Clock::new();
+    let started = clock.now_us();
+    let mut link = Link::open(&options.link, clock).await.with_context(|| format!("opening {}", options.link))?;
+    match link.local_addr {
+        Some(a) => tracing::info!("link {} open on {a}", options.link),
+        None => tracing::info!("link {} opening", options.link),
+    }
+    let mut companion =
+        Companion::new(params.slam.clone(), params.inputs.clone(), params.companion.clone(), options.companion.clone())
+            .context("parameters")?;
+    let (dvl_tx, mut dvl_rx) = mpsc::channel::<(u64, DvlMessage)>(64);
+    if let Some(addr) = options.wl_dvl.clone() {
+        tokio::spawn(wl_dvl_task(addr, dvl_tx, clock));
+    } else {
+        drop(dvl_tx);
+    }
+    let mut splitter = FrameSplitter::new();
+    let mut summary = RunSummary::default();
+    let mut ticker = tokio::time::interval(Duration::from_millis(5));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let deadline = options.duration_s.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s));
+    let stop = shutdown_signal();
+    tokio::pin!(stop);
+    let mut dvl_open = options.wl_dvl.is_some();
+    loop {
+        tokio::select! {
+            event = link.events.recv() => match event {
+                Some((t_us, LinkEvent::Bytes(bytes))) => {
+                    for (header, message) in splitter.push(&bytes) {
+                        companion.tick(t_us);
+                        companion.on_mavlink(t_us, &header, &message);
+                    }
+                }
+                Some((t_us, LinkEvent::Up(what))) => {
+                    splitter.clear();
+                    companion_event(&mut companion, t_us, format!("link up: {what}"));
+                }
+                Some((t_us, LinkEvent::Down(why))) => {
+                    summary.link_downs += 1;
+                    companion_event(&mut companion, t_us, format!("link down: {why} (reconnecting)"));
+                }
+                None => anyhow::bail!("the link task ended"),
+            },
+            message = dvl_rx.recv(), if dvl_open => match message {
+                Some((t_us, DvlMessage::Report(DvlReport::Velocity { delta_m, dt_s, .. }))) => {
+                    summary.dvl_reports += 1;
+                    companion.tick(t_us);
+                    companion.on_dvl(t_us, delta_m, dt_s);
+                }
+                Some((t_us, DvlMessage::Report(DvlReport::Invalid))) => {
+                    summary.dvl_reports += 1;
+                    companion.on_dvl_invalid(t_us);
+                }
+                Some((_, DvlMessage::BadLine(why))) => {
+                    summary.dvl_bad_lines += 1;
+                    tracing::debug!("{why}");
+                }
+                None => dvl_open = false,
+            },
+            _ = ticker.tick() => companion.tick(clock.now_us()),
+            _ = &mut stop => break,
+            _ = sleep_until(deadline) => break,
+        }
+        flush(&mut companion, &link);
+    }
+    let t_us = clock.now_us();
+    companion.shutdown(t_us);
+    flush(&mut companion, &link);
+    link.flush(Duration::from_millis(500)).await;
+    summary.duration_s = (t_us - started) as f64 * 1e-6;
+    summary.bad_frames = splitter.bad_frames;
+    summary.send_drops = link.dropped();
+    summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+    summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
+    summary.companion = companion.stats.clone();
+    Ok(summary)
+}
+
+fn companion_event(companion: &mut Companion, t_us: u64, text: String) {
+    companion.note(t_us, Level::Info, text);
+}
+
+async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Sends what the companion produced and logs its events.
+fn flush(companion: &mut Companion, link: &Link) {
+    let Drained { messages, events, .. } = companion.drain();
+    for (header, message) in &messages {
+        link.send(encode_v2(*header, message));
+    }
+    for e in events {
+        if e.level == Level::Warning {
+            tracing::debug!(t_us = e.t_us, "{}", e.text);
+        }
+    }
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
+            (Ok(mut int), Ok(mut term)) => {
+                tokio::select! {
+                    _ = int.recv() => {},
+                    _ = term.recv() => {},
+                }
+            }
+            _ => std::future::pending().await,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// Reads a Water Linked DVL's JSON lines over TCP, reconnecting with back-off; each report is stamped on arrival.
+async fn wl_dvl_task(addr: String, tx: mpsc::Sender<(u64, DvlMessage)>, clock: Clock) {
+    let mut backoff = Duration::from_millis(250);
+    loop {
+        match tokio::net::TcpStream::connect(addr.as_str()).await {
+            Ok(stream) => {
+                tracing::info!("DVL connected at {addr}");
+                backoff = Duration::from_millis(250);
+                let mut lines = tokio::io::BufReader::new(stream).lines();
+                loop {
+                    match lines.next_line().await {
+                        Ok(Some(line)) => {
+                            let message = match parse_line(&line) {
+                                Ok(Some(report)) => DvlMessage::Report(report),
+                                Ok(None) => continue,
+                                Err(why) => DvlMessage::BadLine(why),
+                            };
+                            if tx.try_send((clock.now_us(), message)).is_err() && tx.is_closed() {
+                                return;
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            tracing::warn!("DVL {addr}: {e}");
+                            break;
+                        }
+                    }
+                }
+                tracing::warn!("DVL at {addr} disconnected: reconnecting");
+            }
+            Err(e) => tracing::debug!("DVL connect {addr}: {e}"),
+        }
+        if tx.is_closed() {
+            return;
+        }
+        tokio::time::sleep(backoff).await;
+        backoff = (backoff * 2).min(Duration::from_secs(5));
+    }
+}
