@@ -97,3 +97,68 @@ fn replay_errors_are_clear() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(err.contains("/nonexistent.tlog") && !err.contains("panicked"), "{err}");
 }
+
+/// The first `seconds` of a tlog (whole records, by their stamps).
+fn head_of(tlog: &Path, seconds: f64, out: &Path) {
+    let bytes = std::fs::read(tlog).unwrap();
+    let records = hippo3d::mavlink::tlog::TlogReader::new(&bytes).collect::<Vec<_>>();
+    let t0 = records[0].unix_us;
+    let mut w = Vec::new();
+    for r in records.iter().take_while(|r| (r.unix_us - t0) as f64 * 1e-6 < seconds) {
+        w.extend_from_slice(&r.unix_us.to_be_bytes());
+        w.extend(hippo3d::mavlink::frames::encode_v2(r.header, &r.message));
+    }
+    std::fs::write(out, w).unwrap();
+}
+
+#[test]
+fn realtime_replay_gives_the_fast_replays_trajectory_and_send_emits_the_estimates() {
+    let dir = dive("rt");
+    let short = dir.join("head.tlog");
+    head_of(&dir.join("dive.tlog"), 6.0, &short);
+    let fast = replay(&short, &dir.join("fast.tum"));
+    // Real time, sending the estimates to a UDP socket of ours.
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    socket.set_read_timeout(Some(std::time::Duration::from_millis(200))).unwrap();
+    let addr = socket.local_addr().unwrap();
+    let receiver = std::thread::spawn(move || {
+        let mut splitter = hippo3d::mavlink::frames::FrameSplitter::new();
+        let mut frames = Vec::new();
+        let mut buf = [0u8; 2048];
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        let mut quiet = 0;
+        while std::time::Instant::now() < deadline && quiet < 10 {
+            match socket.recv(&mut buf) {
+                Ok(n) => {
+                    quiet = 0;
+                    frames.extend(splitter.push(&buf[..n]));
+                }
+                Err(_) => quiet += usize::from(!frames.is_empty()),
+            }
+        }
+        frames
+    });
+    let started = std::time::Instant::now();
+    let run = Command::new(env!("CARGO_BIN_EXE_hippo3d"))
+        .arg("replay")
+        .arg(&short)
+        .args(["--realtime", "--json", "--send"])
+        .arg(format!("udpout:{addr}"))
+        .arg("--trajectory")
+        .arg(dir.join("realtime.tum"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(started.elapsed().as_secs_f64() > 5.0, "paced to the log's time");
+    assert_eq!(std::fs::read(dir.join("fast.tum")).unwrap(), std::fs::read(dir.join("realtime.tum")).unwrap());
+    let frames = receiver.join().unwrap();
+    let estimates: Vec<_> = frames
+        .iter()
+        .filter_map(|(h, m)| match m {
+            mavlink::dialects::ardupilotmega::MavMessage::VISION_POSITION_ESTIMATE(v) => Some((h.component_id, v.x)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(estimates.len() as u64, fast["estimates"].as_u64().unwrap(), "every estimate sent");
+    assert!(estimates.iter().all(|(component, x)| *component == 197 && x.is_finite()));
+}
