@@ -42,6 +42,8 @@ pub struct ProgramParams {
     pub inputs: crate::app::inputs::InputParams,
     /// The companion's link behaviour and output.
     pub companion: crate::app::companion::CompanionParams,
+    /// The camera front end.
+    pub vision: crate::vision::VisionParams,
 }
 
 /// Removes `[name]` from `table` and parses it (defaults when absent).
@@ -56,7 +58,8 @@ fn take_section<T: DeserializeOwned + Default>(
 }
 
 impl ProgramParams {
-    /// Parses a parameter file: `[inputs]` for the input settings, `[companion]` for the link and output, every
+    /// Parses a parameter file: `[inputs]` for the input settings, `[companion]` for the link and output, `[vision]`
+    /// for the camera front end, every
     /// other section for the core. Unknown keys and out-of-range values are errors naming the key.
     pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
         use crate::core::ParamsError;
@@ -65,8 +68,10 @@ impl ProgramParams {
         inputs.validate()?;
         let companion: crate::app::companion::CompanionParams = take_section(&mut table, "companion")?;
         companion.validate()?;
+        let vision: crate::vision::VisionParams = take_section(&mut table, "vision")?;
+        vision.validate()?;
         let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion })
+        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision })
     }
 
     /// Reads a parameter file.

@@ -12,3 +12,4 @@ pub mod config;
 pub mod core;
 pub mod link;
 pub mod mavlink;
+pub mod vision;

@@ -9,9 +9,13 @@ use hippo3d::app::case_study_one::{self, Config};
 use hippo3d::app::companion::{AutopilotChoice, CompanionOptions, DvlSource, GeoOrigin};
 use hippo3d::app::replay::{self, ReplayOptions, ReplaySink};
 use hippo3d::app::run::{self, RunOptions};
+use hippo3d::app::{eval, vision_tools};
 use hippo3d::config::{load_toml, ProgramParams};
 use hippo3d::link::{Clock, Link, LinkAddr};
 use hippo3d::mavlink::frames::encode_v2;
+use hippo3d::vision::camera::CameraSource;
+use hippo3d::vision::vocabulary::TrainOptions;
+use hippo3d::vision::Detector;
 
 #[derive(Parser)]
 #[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
@@ -32,6 +36,12 @@ enum Command {
         /// Parameter file (default: the built-in defaults, as params/default.toml).
         #[arg(long)]
         params: Option<PathBuf>,
+        /// The camera: /dev/video0 or an index, a video file, an rtsp:// URL, a GStreamer pipeline `gst:… !
+        /// appsink` (the BlueROV2's stream: `gst:udpsrc port=5600 ! application/x-rtp,payload=96 ! rtph264depay !
+        /// avdec_h264 ! videoconvert ! appsink`), or dir:PATH (new images named <UNIX µs>.jpg). Without it the
+        /// SLAM runs on odometry alone.
+        #[arg(long)]
+        camera: Option<String>,
         /// Set the EKF origin: LAT,LON,ALT (degrees, degrees, metres). Without it the origin is left alone.
         #[arg(long)]
         origin: Option<String>,
@@ -66,6 +76,9 @@ enum Command {
         /// Write the dead-reckoning trajectory here (TUM format).
         #[arg(long)]
         dead_reckoning: Option<PathBuf>,
+        /// Camera frames (images named <UNIX µs>.jpg on the log's clock), paired with the log by time.
+        #[arg(long)]
+        frames: Option<PathBuf>,
         /// Pace the replay to the log's real time (same estimates as the fast mode).
         #[arg(long)]
         realtime: bool,
@@ -79,6 +92,32 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Trajectory errors against the truth: ATE (unaligned and SE(3)-aligned), RPE per 10 m, final error.
+    Eval {
+        /// The true trajectory (TUM).
+        #[arg(long)]
+        truth: PathBuf,
+        /// An estimated trajectory (TUM); repeat for more.
+        #[arg(long, required = true)]
+        estimate: Vec<PathBuf>,
+        /// Write a PNG: plan view, depth over time, error over time.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Association window, seconds.
+        #[arg(long, default_value_t = 0.05)]
+        max_dt: f64,
+        /// RPE segment length, metres.
+        #[arg(long, default_value_t = 10.0)]
+        segment: f64,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Visual vocabularies.
+    Vocab {
+        #[command(subcommand)]
+        vocab: Vocab,
+    },
     /// Benchmarks that print a table (and JSON with --json).
     Bench {
         #[command(subcommand)]
@@ -87,7 +126,71 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum Vocab {
+    /// Train a vocabulary: k-means (k-means++ seeding, fixed seed) over descriptors sampled from recorded frames.
+    Train {
+        /// A directory of frames named <UNIX µs>.jpg (repeat for more).
+        #[arg(long, required = true)]
+        frames: Vec<PathBuf>,
+        /// Words (k).
+        #[arg(long, default_value_t = 1000)]
+        words: usize,
+        /// The vocabulary file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// sift or orb (default: vision.detector of the parameters).
+        #[arg(long)]
+        detector: Option<String>,
+        /// Parameter file (its [vision] section: detector, features, preprocessing).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Images used at most (evenly spaced over all frames).
+        #[arg(long, default_value_t = 600)]
+        max_images: usize,
+        /// Descriptors sampled per image at most.
+        #[arg(long, default_value_t = 150)]
+        per_image: usize,
+        /// Descriptors clustered at most.
+        #[arg(long, default_value_t = 60_000)]
+        max_descriptors: usize,
+        /// k-means iterations.
+        #[arg(long, default_value_t = 25)]
+        iterations: u32,
+        /// Seed of the sampling and of k-means++.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+#[derive(Subcommand)]
 enum Bench {
+    /// Place recognition on a recorded dive's frames against its truth: precision and recall of "matched an
+    /// earlier template of the same place" (within --metres and --degrees of a view at least --min-age-s older).
+    PlaceRecognition {
+        /// The dive directory (frames/, truth.tum), as `hippo3d-sitl generate` writes it.
+        dive: PathBuf,
+        /// sift or orb (default: vision.detector of the parameters).
+        #[arg(long)]
+        detector: Option<String>,
+        /// Parameter file.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Vocabulary file (default: vision.vocabulary, or params/vocabulary-<detector>.json).
+        #[arg(long)]
+        vocabulary: Option<PathBuf>,
+        /// Same place: within this distance, metres …
+        #[arg(long, default_value_t = 2.0)]
+        metres: f64,
+        /// … and this heading difference, degrees …
+        #[arg(long, default_value_t = 30.0)]
+        degrees: f64,
+        /// … of a view at least this much older, seconds (nearer views are the same pass).
+        #[arg(long, default_value_t = 30.0)]
+        min_age_s: f64,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// The paper's Case Study One: template-id views with wrong templates, noisy odometry, known truth.
     CaseStudyOne {
         /// Seeds: N (1..=N), A-B, or a,b,c.
@@ -115,7 +218,7 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { link, params, origin, dvl, autopilot, odometry, duration, json } => {
+        Command::Run { link, params, camera, origin, dvl, autopilot, odometry, duration, json } => {
             let mut params = load_params(params.as_deref())?;
             params.companion.send_odometry |= odometry;
             let (dvl_source, wl_dvl) = parse_dvl(&dvl)?;
@@ -129,6 +232,7 @@ fn main() -> Result<()> {
                     passive: false,
                 },
                 duration_s: duration,
+                camera: camera.as_deref().map(CameraSource::parse).transpose()?,
             };
             if let Some(d) = duration.filter(|d| !(d.is_finite() && *d > 0.0)) {
                 bail!("--duration {d}: must be a positive number of seconds");
@@ -154,10 +258,11 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
-        Command::Replay { tlog, params, trajectory, dead_reckoning, realtime, send, autopilot, json } => {
+        Command::Replay { tlog, params, trajectory, dead_reckoning, frames, realtime, send, autopilot, json } => {
             let params = load_params(params.as_deref())?;
             let options = ReplayOptions {
                 realtime,
+                frames,
                 companion: CompanionOptions { autopilot: parse_autopilot(&autopilot)?, ..Default::default() },
             };
             let (summary, output) = match send {
@@ -198,11 +303,149 @@ fn main() -> Result<()> {
                     summary.corrupt_records,
                     summary.real_time_factor
                 );
+                if summary.frames > 0 {
+                    println!(
+                        "  camera: {} frames, {} looked at ({:.1} ms each), {} templates, {} recognised, {} bad",
+                        summary.frames,
+                        summary.frames_processed,
+                        summary.vision_ms_per_frame,
+                        summary.templates,
+                        summary.views_recognised,
+                        summary.frames_bad
+                    );
+                }
                 for (name, n) in &summary.messages {
                     println!("  {name:<24} {n}");
                 }
                 for (reason, n) in &summary.rejected_inputs {
                     println!("  refused: {reason:<24} {n}");
+                }
+            }
+            Ok(())
+        }
+        Command::Eval { truth, estimate, plot, max_dt, segment, json } => {
+            if !(max_dt.is_finite() && max_dt > 0.0 && segment.is_finite() && segment > 0.0) {
+                bail!("--max-dt and --segment must be positive");
+            }
+            let truth_poses = eval::read_tum(&truth)?;
+            let mut results = Vec::new();
+            let mut estimates = Vec::new();
+            for path in &estimate {
+                let poses = eval::read_tum(path)?;
+                let name = path.file_stem().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into());
+                results.push(eval::evaluate(&name, &truth_poses, &poses, max_dt, segment)?);
+                estimates.push(poses);
+            }
+            if let Some(png) = &plot {
+                let positions = |p: &[eval::TimedPose]| p.iter().map(|(t, x)| (*t, x.translation.vector)).collect();
+                let mut tracks =
+                    vec![hippo3d::app::plot::Track { name: "truth", positions: positions(&truth_poses), error: &[] }];
+                for (r, poses) in results.iter().zip(&estimates) {
+                    tracks.push(hippo3d::app::plot::Track {
+                        name: &r.name,
+                        positions: positions(poses),
+                        error: &r.error_over_time,
+                    });
+                }
+                let title = results
+                    .iter()
+                    .map(|r| format!("{} ATE {:.2} m", r.name, r.ate_rmse_m))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                hippo3d::app::plot::trajectories(png, &title, &tracks)
+                    .with_context(|| format!("writing {}", png.display()))?;
+            }
+            if json {
+                println!("{}", serde_json::to_string(&results)?);
+            } else {
+                println!(
+                    "{:<20} {:>6} {:>10} {:>12} {:>10} {:>7} {:>10} {:>9}",
+                    "estimate", "poses", "ATE m", "ATE SE3 m", "RPE m", "RPE %", "final m", "path m"
+                );
+                for r in &results {
+                    println!(
+                        "{:<20} {:>6} {:>10.3} {:>12.3} {:>10.3} {:>7.2} {:>10.3} {:>9.1}",
+                        r.name,
+                        r.poses,
+                        r.ate_rmse_m,
+                        r.ate_aligned_rmse_m,
+                        r.rpe_rmse_m,
+                        r.rpe_percent,
+                        r.final_error_m,
+                        r.path_length_m
+                    );
+                }
+            }
+            Ok(())
+        }
+        Command::Vocab {
+            vocab:
+                Vocab::Train {
+                    frames,
+                    words,
+                    out,
+                    detector,
+                    params,
+                    max_images,
+                    per_image,
+                    max_descriptors,
+                    iterations,
+                    seed,
+                },
+        } => {
+            let mut params = load_params(params.as_deref())?;
+            if let Some(d) = detector {
+                params.vision.detector = parse_detector(&d)?;
+            }
+            if words < 2 {
+                bail!("--words {words}: at least 2");
+            }
+            let options = TrainOptions {
+                words,
+                per_image,
+                max_descriptors,
+                iterations,
+                seed,
+                trained_on: frames.iter().map(|f| f.display().to_string()).collect(),
+            };
+            let started = std::time::Instant::now();
+            let vocabulary = vision_tools::train(&params.vision, &frames, &options, max_images, &out)?;
+            println!(
+                "{}: {} words ({}), {:.0} s",
+                out.display(),
+                vocabulary.len(),
+                vocabulary.detector().name(),
+                started.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
+        Command::Bench {
+            bench: Bench::PlaceRecognition { dive, detector, params, vocabulary, metres, degrees, min_age_s, json },
+        } => {
+            let mut params = load_params(params.as_deref())?;
+            if let Some(d) = detector {
+                params.vision.detector = parse_detector(&d)?;
+            }
+            if let Some(v) = vocabulary {
+                params.vision.vocabulary = v.display().to_string();
+            }
+            let result = vision_tools::place_recognition(&params.vision, &dive, metres, degrees, min_age_s)?;
+            if json {
+                println!("{}", serde_json::to_string(&result)?);
+            } else {
+                println!(
+                    "{}: {} frames, {} views, {:.0} features/view, {:.1} ms/view for features + histogram",
+                    result.detector, result.frames, result.views, result.mean_features, result.features_ms
+                );
+                println!(
+                    "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9}",
+                    "threshold", "precision", "recall", "right", "wrong", "revisits", "templates"
+                );
+                for p in std::iter::once(&result.at_threshold).chain(&result.sweep) {
+                    println!(
+                        "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9}",
+                        p.threshold, p.precision, p.recall, p.true_matches, p.false_matches, p.revisits, p.templates
+                    );
                 }
             }
             Ok(())
@@ -226,6 +469,14 @@ fn parse_autopilot(text: &str) -> Result<AutopilotChoice> {
         "ardupilot" | "ardusub" => AutopilotChoice::ArduPilot,
         "px4" => AutopilotChoice::Px4,
         other => bail!("--autopilot {other}: expected auto, ardupilot or px4"),
+    })
+}
+
+fn parse_detector(text: &str) -> Result<Detector> {
+    Ok(match text {
+        "sift" => Detector::Sift,
+        "orb" => Detector::Orb,
+        other => bail!("--detector {other}: expected sift or orb"),
     })
 }
 

@@ -198,7 +198,9 @@ fn estimates_flow_at_the_rate_propagated_smoothly_and_stop_when_stale() {
     let sent = drive(&mut c, 10.0, 13.0, false);
     let stale = estimates(&sent);
     assert!(!stale.is_empty() && stale.len() <= 21, "{} estimates after the DVL stopped", stale.len());
-    assert!(sent.iter().any(|(_, m)| matches!(m, MavMessage::STATUSTEXT(s) if s.severity == MavSeverity::MAV_SEVERITY_WARNING)));
+    assert!(sent
+        .iter()
+        .any(|(_, m)| matches!(m, MavMessage::STATUSTEXT(s) if s.severity == MavSeverity::MAV_SEVERITY_WARNING)));
     assert_eq!(c.stats.output_stops, 1);
     // It returns: sending resumes with reset_counter + 1.
     let resumed = estimates(&drive(&mut c, 13.0, 14.0, true));

@@ -111,7 +111,11 @@ fn bad_inputs_are_refused_and_change_nothing() {
 #[test]
 fn the_published_pose_is_the_experience_pose_composed_with_odometry_and_keeps_roll_and_pitch() {
     let inputs = inputs(5);
-    let mut slam = Hippo3d::new(Params::default()).unwrap();
+    // Template-id views as in Case Study One: the map waits for 3 observations of a view, so no experience is
+    // re-used (which would place the body by the pose-cell offset, a millimetre away) in this stretch.
+    let mut params = Params::default();
+    params.experience_map.view_confirmations = 3;
+    let mut slam = Hippo3d::new(params).unwrap();
     let outputs = run(&mut slam, &inputs[..60]);
     // Before any loop closure the published pose is the dead reckoning.
     for (o, (i, _)) in outputs.iter().zip(&inputs) {

@@ -378,6 +378,7 @@ pub struct Companion {
     reset_wanted: bool,
     pending_jump: Vector3<f64>,
     rejections_logged: BTreeMap<&'static str, usize>,
+    distance_m: f64,
     outgoing: Vec<(MavHeader, MavMessage)>,
     events: Vec<Event>,
     published: Vec<Published>,
@@ -438,6 +439,7 @@ impl Companion {
             reset_wanted: false,
             pending_jump: Vector3::zeros(),
             rejections_logged: BTreeMap::new(),
+            distance_m: 0.0,
             outgoing: Vec::new(),
             events: Vec::new(),
             published: Vec::new(),
@@ -845,6 +847,9 @@ impl Companion {
             }
         };
         self.stats.steps += 1;
+        if let Some(prev) = self.last_update {
+            self.distance_m += (out.odom_from_body.translation.vector - prev.odom_from_body.translation.vector).norm();
+        }
         let map_from_odom = out.map_from_body * out.odom_from_body.inverse();
         // How far the estimate of this pose moved compared with the previous correction: a jump to announce.
         if let Some(prev) = self.last_update {
@@ -1068,6 +1073,11 @@ impl Companion {
     /// Whether the autopilot is heard now.
     pub fn autopilot_connected(&self) -> bool {
         self.autopilot.is_some_and(|a| !a.lost)
+    }
+
+    /// Distance travelled by dead reckoning since the start, metres (for view gating).
+    pub fn distance_m(&self) -> f64 {
+        self.distance_m
     }
 
     /// The current reset counter.

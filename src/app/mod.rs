@@ -3,7 +3,9 @@
 pub mod case_study_one;
 pub mod companion;
 pub mod dvl;
+pub mod eval;
 pub mod inputs;
 pub mod plot;
 pub mod replay;
 pub mod run;
+pub mod vision_tools;

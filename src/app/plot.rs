@@ -138,3 +138,85 @@ fn bounds<'a>(points: impl Iterator<Item = &'a Vector3<f64>>) -> (Vector3<f64>, 
 fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plot: {e:?}")
 }
+
+/// One trajectory for [`trajectories`]: its name, positions over time (s, NED m) and error over time (s, m).
+pub struct Track<'a> {
+    /// Legend.
+    pub name: &'a str,
+    /// (t s, position NED m).
+    pub positions: Vec<(f64, Vector3<f64>)>,
+    /// (t s, error m); empty for the truth.
+    pub error: &'a [(f64, f64)],
+}
+
+const PALETTE: [RGBColor; 5] = [DEAD_RECKONING, MAP, EXPERIENCE, RGBColor(160, 60, 200), RGBColor(230, 150, 20)];
+
+/// Writes the evaluation figure: the plan view (east, north), depth over time, and the error over time, for the
+/// truth (first track, black) and each estimate.
+pub fn trajectories(path: &Path, title: &str, tracks: &[Track]) -> Result<()> {
+    let root = BitMapBackend::new(path, (1400, 1000)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let root = root.titled(title, ("sans-serif", 24)).map_err(plot_err)?;
+    let (top, bottom) = root.split_vertically(560);
+    let (xy, depth) = top.split_horizontally(800);
+    let color = |i: usize| if i == 0 { TRUTH } else { PALETTE[(i - 1) % PALETTE.len()] };
+    let (lo, hi) = bounds(tracks.iter().flat_map(|t| t.positions.iter().map(|p| &p.1)));
+    let times = tracks.iter().flat_map(|t| t.positions.iter().map(|p| p.0));
+    let (t0, t1) = times.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
+    let (t0, t1) = if t0.is_finite() && t1 > t0 { (t0, t1) } else { (0.0, 1.0) };
+    let mut chart = ChartBuilder::on(&xy)
+        .caption("plan view (east, north)", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(lo.y..hi.y, lo.x..hi.x)
+        .map_err(plot_err)?;
+    chart.configure_mesh().x_desc("east [m]").y_desc("north [m]").draw().map_err(plot_err)?;
+    for (i, track) in tracks.iter().enumerate() {
+        let c = color(i);
+        chart
+            .draw_series(LineSeries::new(track.positions.iter().map(|(_, p)| (p.y, p.x)), c.stroke_width(2)))
+            .map_err(plot_err)?
+            .label(track.name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_err)?;
+    let mut chart = ChartBuilder::on(&depth)
+        .caption("depth over time", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..(t1 - t0), hi.z..lo.z)
+        .map_err(plot_err)?;
+    chart.configure_mesh().x_desc("time [s]").y_desc("depth (NED z) [m]").draw().map_err(plot_err)?;
+    for (i, track) in tracks.iter().enumerate() {
+        let points = track.positions.iter().map(|(t, p)| (t - t0, p.z));
+        chart.draw_series(LineSeries::new(points, color(i).stroke_width(2))).map_err(plot_err)?;
+    }
+    let e_max = tracks.iter().flat_map(|t| t.error.iter().map(|e| e.1)).fold(0.1, f64::max) * 1.05;
+    let mut chart = ChartBuilder::on(&bottom)
+        .caption("position error", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..(t1 - t0), 0.0..e_max)
+        .map_err(plot_err)?;
+    chart.configure_mesh().x_desc("time [s]").y_desc("error [m]").draw().map_err(plot_err)?;
+    for (i, track) in tracks.iter().enumerate().skip(1) {
+        let c = color(i);
+        chart
+            .draw_series(LineSeries::new(track.error.iter().map(|(t, e)| (t - t0, *e)), c.stroke_width(2)))
+            .map_err(plot_err)?
+            .label(track.name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
+}

@@ -13,6 +13,8 @@ use super::companion::{Companion, CompanionOptions, Drained, Event};
 use crate::config::ProgramParams;
 use crate::core::StepOutput;
 use crate::mavlink::tlog::TlogReader;
+use crate::vision::camera::list_frames;
+use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
 
 /// What a replay did.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -33,7 +35,19 @@ pub struct ReplaySummary {
     pub dvl_bridged_s: f64,
     /// Odometry steps.
     pub steps: usize,
-    /// View observations.
+    /// Camera frames available, frames looked at (after gating), frames that did not decode.
+    pub frames: usize,
+    /// See `frames`.
+    pub frames_processed: usize,
+    /// See `frames`.
+    pub frames_bad: usize,
+    /// Templates made, and views that recognised an earlier template.
+    pub templates: usize,
+    /// See `templates`.
+    pub views_recognised: usize,
+    /// Mean vision time per processed frame, milliseconds.
+    pub vision_ms_per_frame: f64,
+    /// View observations given to the SLAM.
     pub views: usize,
     /// Experiences at the end.
     pub experiences: usize,
@@ -72,6 +86,11 @@ pub struct ReplayOutput {
 pub trait ReplaySink {
     /// Everything the companion produced up to `t_us`.
     fn take(&mut self, t_us: u64, drained: &Drained) -> Result<()>;
+
+    /// A camera frame was looked at (its encoded bytes and what vision made of it).
+    fn view(&mut self, _jpeg: &[u8], _view: &ViewObservation) -> Result<()> {
+        Ok(())
+    }
 }
 
 impl ReplaySink for () {
@@ -85,6 +104,8 @@ impl ReplaySink for () {
 pub struct ReplayOptions {
     /// Pace the log to wall time (the estimates are the same as fast mode's).
     pub realtime: bool,
+    /// Camera frames named `<UNIX µs>.<ext>` on the log's clock, paired with the log by their times.
+    pub frames: Option<std::path::PathBuf>,
     /// Companion options (the replay is made passive: no commands).
     pub companion: CompanionOptions,
 }
@@ -105,15 +126,27 @@ pub fn replay(
     let mut output = ReplayOutput::default();
     let mut reader = TlogReader::new(&bytes);
     let (mut first, mut last) = (None, None);
-    let mut collect = |companion: &mut Companion, t_us: u64, output: &mut ReplayOutput| -> Result<()> {
-        let drained = companion.drain();
-        sink.take(t_us, &drained)?;
-        output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
-        output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
-        output.events.extend(drained.events);
-        Ok(())
-    };
+    let collect =
+        |companion: &mut Companion, sink: &mut dyn ReplaySink, t_us: u64, output: &mut ReplayOutput| -> Result<()> {
+            let drained = companion.drain();
+            sink.take(t_us, &drained)?;
+            output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
+            output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
+            output.events.extend(drained.events);
+            Ok(())
+        };
     let records: Vec<_> = reader.by_ref().collect();
+    let frames = match &options.frames {
+        Some(dir) => list_frames(dir).with_context(|| format!("camera frames in {}", dir.display()))?,
+        None => Vec::new(),
+    };
+    let mut front = match &options.frames {
+        Some(_) => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
+        None => None,
+    };
+    summary.frames = frames.len();
+    let mut next_frame = 0;
+    let mut vision_s = 0.0;
     for (i, record) in records.iter().enumerate() {
         let t_us = record.unix_us;
         // A stamp far off the log's time line (a corrupted stamp that still looks like a date) is believed only if
@@ -136,15 +169,41 @@ pub fn replay(
                 std::thread::sleep(wait);
             }
         }
+        // The frames taken up to this record, in time order, each looked at when the gate lets it through.
+        while let (Some(front), Some((frame_us, path))) = (front.as_mut(), frames.get(next_frame)) {
+            if *frame_us > t_us {
+                break;
+            }
+            next_frame += 1;
+            if !front.due(*frame_us, companion.distance_m()) {
+                continue;
+            }
+            let started = Instant::now();
+            let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+            let image = match crate::vision::features::decode(&bytes, &path.display().to_string()) {
+                Ok(image) => image,
+                Err(e) => {
+                    summary.frames_bad += 1;
+                    tracing::debug!("{e}: skipped");
+                    continue;
+                }
+            };
+            let view = front.process(*frame_us, companion.distance_m(), &image)?;
+            vision_s += started.elapsed().as_secs_f64();
+            summary.frames_processed += 1;
+            summary.views_recognised += usize::from(!view.new);
+            companion.on_view(view.view_input());
+            sink.view(&bytes, &view)?;
+        }
         use mavlink::Message;
         *summary.messages.entry(record.message.message_name().to_string()).or_default() += 1;
         companion.tick(t_us);
         companion.on_mavlink(t_us, &record.header, &record.message);
-        collect(&mut companion, t_us, &mut output)?;
+        collect(&mut companion, sink, t_us, &mut output)?;
     }
     if let Some(t_us) = last {
         companion.shutdown(t_us);
-        collect(&mut companion, t_us, &mut output)?;
+        collect(&mut companion, sink, t_us, &mut output)?;
     }
     let stats = &companion.stats;
     summary.corrupt_records = reader.corrupt_records;
@@ -154,6 +213,8 @@ pub fn replay(
     summary.core_rejections = stats.core_rejections;
     summary.steps = stats.steps;
     summary.views = stats.views;
+    summary.templates = front.as_ref().map_or(0, |f| f.templates());
+    summary.vision_ms_per_frame = vision_s * 1e3 / summary.frames_processed.max(1) as f64;
     summary.loop_closures = stats.loop_closures;
     summary.estimates = stats.estimates;
     summary.resets = stats.resets;

@@ -3,6 +3,8 @@
 //! nothing itself (inputs are stamped on one monotonic clock where they arrive) and ticks the companion every few
 //! milliseconds. Nothing here waits on the SLAM's output or the camera: a full queue drops, it does not block.
 
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -15,6 +17,9 @@ use super::dvl::{parse_line, DvlReport};
 use crate::config::ProgramParams;
 use crate::link::{Clock, Link, LinkAddr, LinkEvent};
 use crate::mavlink::frames::{encode_v2, FrameSplitter};
+use crate::vision::camera::{Camera, CameraSource};
+use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
+use crate::vision::VisionParams;
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -27,6 +32,8 @@ pub struct RunOptions {
     pub companion: CompanionOptions,
     /// Stop by itself after this long, seconds (tests; default: until SIGINT/SIGTERM).
     pub duration_s: Option<f64>,
+    /// The camera, when there is one.
+    pub camera: Option<CameraSource>,
 }
 
 /// What a session did, printed at the end.
@@ -50,6 +57,18 @@ pub struct RunSummary {
     pub rejected_inputs: std::collections::BTreeMap<String, usize>,
     /// Experiences in the map at the end.
     pub experiences: usize,
+    /// Camera frames read, frames dropped because vision was busy, frames that did not decode.
+    pub camera_frames: usize,
+    /// See `camera_frames`.
+    pub camera_frames_dropped: usize,
+    /// See `camera_frames`.
+    pub camera_frames_bad: usize,
+    /// Views processed, templates made, views recognising an earlier template.
+    pub views: usize,
+    /// See `views`.
+    pub templates: usize,
+    /// See `views`.
+    pub views_recognised: usize,
 }
 
 /// Runs the companion until SIGINT/SIGTERM (or `duration_s`), then stops sending, says so and returns.
@@ -60,6 +79,86 @@ pub fn run(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(run_async(params, options))
+}
+
+enum VisionMessage {
+    View(ViewObservation, usize),
+    CameraDown(String),
+    CameraUp(String),
+}
+
+/// Counters the camera thread shares.
+#[derive(Default)]
+struct CameraCounters {
+    frames: AtomicUsize,
+    dropped: AtomicUsize,
+    bad: AtomicUsize,
+}
+
+/// The camera and vision threads: the camera thread reads frames and stamps them on arrival; the vision thread
+/// looks at the newest one when the gate lets it through. A frame arriving while vision is busy is dropped.
+fn spawn_vision(
+    source: CameraSource,
+    params: &VisionParams,
+    clock: Clock,
+    distance_m: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    tx: mpsc::Sender<VisionMessage>,
+    counters: Arc<CameraCounters>,
+) -> Result<()> {
+    let mut front = ViewFrontEnd::from_params(params).context("vision front end")?;
+    let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel::<(u64, opencv::core::Mat)>(1);
+    let name = source.to_string();
+    let camera_stop = stop.clone();
+    let camera_tx = tx.clone();
+    std::thread::Builder::new().name("camera".into()).spawn(move || {
+        let mut camera = Camera::new(source);
+        camera.skip_existing();
+        let mut down = false;
+        while !camera_stop.load(Ordering::Relaxed) {
+            let frame = camera.read();
+            counters.bad.store(camera.bad_frames, Ordering::Relaxed);
+            if camera.is_down() != down {
+                down = camera.is_down();
+                let message =
+                    if down { VisionMessage::CameraDown(name.clone()) } else { VisionMessage::CameraUp(name.clone()) };
+                let _ = camera_tx.try_send(message);
+            }
+            match frame {
+                Ok(Some(frame)) => {
+                    let t_us = clock.now_us();
+                    counters.frames.fetch_add(1, Ordering::Relaxed);
+                    if frame_tx.try_send((t_us, frame.image)).is_err() {
+                        counters.dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => {
+                    tracing::warn!("camera: {e}");
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            }
+        }
+    })?;
+    std::thread::Builder::new().name("vision".into()).spawn(move || {
+        while !stop.load(Ordering::Relaxed) {
+            let Ok((t_us, image)) = frame_rx.recv_timeout(Duration::from_millis(100)) else { continue };
+            let distance = f64::from_bits(distance_m.load(Ordering::Relaxed));
+            if !front.due(t_us, distance) {
+                continue;
+            }
+            match front.process(t_us, distance, &image) {
+                Ok(view) => {
+                    let templates = front.templates();
+                    if tx.blocking_send(VisionMessage::View(view, templates)).is_err() {
+                        return;
+                    }
+                }
+                Err(e) => tracing::warn!("vision: {e}"),
+            }
+        }
+    })?;
+    Ok(())
 }
 
 enum DvlMessage {
@@ -83,6 +182,24 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
         tokio::spawn(wl_dvl_task(addr, dvl_tx, clock));
     } else {
         drop(dvl_tx);
+    }
+    let (vision_tx, mut vision_rx) = mpsc::channel::<VisionMessage>(16);
+    let distance_m = Arc::new(AtomicU64::new(0f64.to_bits()));
+    let stop_threads = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(CameraCounters::default());
+    let mut vision_open = options.camera.is_some();
+    if let Some(source) = options.camera.clone() {
+        spawn_vision(
+            source,
+            &params.vision,
+            clock,
+            distance_m.clone(),
+            stop_threads.clone(),
+            vision_tx,
+            counters.clone(),
+        )?;
+    } else {
+        drop(vision_tx);
     }
     let mut splitter = FrameSplitter::new();
     let mut summary = RunSummary::default();
@@ -127,13 +244,32 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                 }
                 None => dvl_open = false,
             },
-            _ = ticker.tick() => companion.tick(clock.now_us()),
+            message = vision_rx.recv(), if vision_open => match message {
+                Some(VisionMessage::View(view, templates)) => {
+                    summary.views += 1;
+                    summary.templates = templates;
+                    summary.views_recognised += usize::from(!view.new);
+                    companion.on_view(view.view_input());
+                }
+                Some(VisionMessage::CameraDown(name)) => {
+                    companion.note(clock.now_us(), Level::Warning, format!("camera {name} lost: running on odometry, reopening"));
+                }
+                Some(VisionMessage::CameraUp(name)) => {
+                    companion.note(clock.now_us(), Level::Info, format!("camera {name} back"));
+                }
+                None => vision_open = false,
+            },
+            _ = ticker.tick() => {
+                companion.tick(clock.now_us());
+                distance_m.store(companion.distance_m().to_bits(), Ordering::Relaxed);
+            }
             _ = &mut stop => break,
             _ = sleep_until(deadline) => break,
         }
         flush(&mut companion, &link);
     }
     let t_us = clock.now_us();
+    stop_threads.store(true, Ordering::Relaxed);
     companion.shutdown(t_us);
     flush(&mut companion, &link);
     link.flush(Duration::from_millis(500)).await;
@@ -143,6 +279,9 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
     summary.companion = companion.stats.clone();
+    summary.camera_frames = counters.frames.load(Ordering::Relaxed);
+    summary.camera_frames_dropped = counters.dropped.load(Ordering::Relaxed);
+    summary.camera_frames_bad = counters.bad.load(Ordering::Relaxed);
     Ok(summary)
 }
 

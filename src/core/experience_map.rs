@@ -172,6 +172,7 @@ impl ExperienceMap {
         view: Option<usize>,
         current_from_body: &Isometry3<f64>,
         t_us: u64,
+        max_closure_jump_m: f64,
     ) -> MapChange {
         let body_yaw = yaw_of(&(self.experiences[self.current].map_from_experience * current_from_body).rotation);
         let cur = &self.experiences[self.current];
@@ -186,6 +187,7 @@ impl ExperienceMap {
             .into_iter()
             .flatten()
             .map(|&id| (id, self.cell_distance(cell, self.experiences[id].cell)))
+            .filter(|&(id, _)| self.closure_plausible(id, cell, current_from_body, body_yaw, max_closure_jump_m))
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         match best {
             Some((id, d)) if d <= self.params.match_threshold_cells => {
@@ -213,6 +215,28 @@ impl ExperienceMap {
                 MapChange::Created { id, link }
             }
         }
+    }
+
+    /// Whether re-using experience `id` is plausible: an experience already linked to the current one always is;
+    /// a new loop closure is when the estimate would move by at most `max_jump_m`.
+    fn closure_plausible(
+        &self,
+        id: usize,
+        cell: CellCoord,
+        current_from_body: &Isometry3<f64>,
+        body_yaw: f64,
+        max_jump_m: f64,
+    ) -> bool {
+        let cur = &self.experiences[self.current];
+        let linked = id == self.current
+            || cur.links_out.iter().chain(&cur.links_in).any(|&l| self.links[l].from == id || self.links[l].to == id);
+        if linked {
+            return true;
+        }
+        let before = (cur.map_from_experience * current_from_body).translation.vector;
+        let after =
+            (self.experiences[id].map_from_experience * self.body_in_experience(id, cell, body_yaw)).translation.vector;
+        (after - before).norm() <= max_jump_m
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.

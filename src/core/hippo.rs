@@ -164,6 +164,9 @@ pub struct Hippo3d {
     active_view: Option<usize>,
     /// The last observed view cell and how many consecutive observations it has had.
     view_streak: Option<(usize, usize)>,
+    /// When a view was last observed, µs.
+    #[serde(default)]
+    last_view_us: Option<u64>,
     last_view_t_us: Option<u64>,
 }
 
@@ -196,6 +199,7 @@ impl Hippo3d {
             pending_views: Vec::new(),
             active_view: None,
             view_streak: None,
+            last_view_us: None,
             last_view_t_us: None,
             params,
         })
@@ -271,6 +275,7 @@ impl Hippo3d {
         // Views: learning and injection.
         let mut views = Vec::with_capacity(self.pending_views.len());
         for view in std::mem::take(&mut self.pending_views) {
+            self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, &mut self.pose_cells);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
@@ -284,6 +289,10 @@ impl Hippo3d {
                 self.active_view = Some(activation.cell);
             }
             views.push(activation);
+        }
+        let max_age_us = (self.params.experience_map.view_max_age_s * 1e6) as u64;
+        if self.last_view_us.is_none_or(|t| input.t_us.saturating_sub(t) > max_age_us) {
+            self.active_view = None;
         }
 
         // Pose cells.
@@ -306,10 +315,12 @@ impl Hippo3d {
             distance_since_closure_m: prev.distance_since_closure_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
             closure_t_us: prev.closure_t_us,
         };
+        let gate = self.params.uncertainty.max_closure_sigmas;
+        let max_jump_m = if gate > 0.0 { gate * self.position_sigma(&state, input.t_us) } else { f64::INFINITY };
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
-        match map.update(centre, self.active_view, &current_from_body, input.t_us) {
+        match map.update(centre, self.active_view, &current_from_body, input.t_us, max_jump_m) {
             MapChange::None => {}
             MapChange::Created { id, link } => {
                 state.odom_at_experience = odom_now;
@@ -337,6 +348,13 @@ impl Hippo3d {
         let output = self.publish(&state, input, events, views, centre);
         self.odometry = Some(state);
         Ok(output)
+    }
+
+    /// One-sigma position uncertainty: grows with the distance and time since the last loop closure, metres.
+    fn position_sigma(&self, state: &OdometryState, t_us: u64) -> f64 {
+        let u = &self.params.uncertainty;
+        let elapsed_s = t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
+        (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s).min(u.max_m)
     }
 
     /// The first sample: the map origin, the anchor experience and the packet's yaw.
@@ -398,8 +416,7 @@ impl Hippo3d {
         let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
         let u = &self.params.uncertainty;
         let elapsed_s = input.t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
-        let position_sigma_m =
-            (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s).min(u.max_m);
+        let position_sigma_m = self.position_sigma(state, input.t_us);
         let yaw_sigma_rad = (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
         StepOutput {
             t_us: input.t_us,

@@ -146,8 +146,13 @@ pub struct ExperienceMapParams {
     /// An experience of the active view cell closer than this (same metric) is re-used (a loop closure when new).
     pub match_threshold_cells: f64,
     /// A view cell must be active on this many consecutive view observations before the map takes it as the
-    /// current view (a single wrong match then neither makes an experience nor closes a loop); ≥ 1.
+    /// current view (a single wrong match then neither makes an experience nor closes a loop); ≥ 1. One suits a
+    /// verified camera front end (precision near 1, views a metre apart); the template-id benchmark, with random
+    /// wrong templates several times a second, uses 3.
     pub view_confirmations: usize,
+    /// The current view is forgotten when no view has been observed for this long (a camera that stopped), so
+    /// that new experiences are not tied to a stale view, seconds.
+    pub view_max_age_s: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
     /// Correction stops when the largest move of a sweep is below this, metres …
@@ -161,7 +166,8 @@ impl Default for ExperienceMapParams {
         Self {
             create_threshold_cells: 2.0,
             match_threshold_cells: 3.0,
-            view_confirmations: 3,
+            view_confirmations: 1,
+            view_max_age_s: 10.0,
             max_sweeps_per_step: 50,
             correction_tolerance_m: 0.001,
             correction_tolerance_rad: 0.0001,
@@ -182,6 +188,10 @@ pub struct UncertaintyParams {
     pub per_second: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
+    /// A loop closure that would move the estimate by more than this many position σ is refused as a false
+    /// recognition (pose cells wrap, so a wrong view match can look like a place one wrap away); 0 turns the
+    /// gate off.
+    pub max_closure_sigmas: f64,
     /// One-sigma yaw uncertainty floor, radians.
     pub yaw_base_rad: f64,
     /// Growth of the yaw σ per second, radians per second.
@@ -190,7 +200,15 @@ pub struct UncertaintyParams {
 
 impl Default for UncertaintyParams {
     fn default() -> Self {
-        Self { base_m: 0.2, per_metre: 0.02, per_second: 0.0, max_m: 50.0, yaw_base_rad: 0.02, yaw_per_second: 0.0005 }
+        Self {
+            base_m: 0.2,
+            per_metre: 0.02,
+            per_second: 0.0,
+            max_m: 50.0,
+            max_closure_sigmas: 4.0,
+            yaw_base_rad: 0.02,
+            yaw_per_second: 0.0005,
+        }
     }
 }
 
@@ -271,6 +289,12 @@ impl Params {
         let e = &self.experience_map;
         positive("experience_map.create_threshold_cells", e.create_threshold_cells)?;
         positive("experience_map.match_threshold_cells", e.match_threshold_cells)?;
+        check(
+            "experience_map.view_max_age_s",
+            e.view_max_age_s,
+            e.view_max_age_s.is_finite() && e.view_max_age_s > 0.0,
+            "must be > 0",
+        )?;
         let c = e.view_confirmations;
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let s = e.max_sweeps_per_step;

@@ -1,0 +1,252 @@
+//! `hippo3d vocab train` and `hippo3d bench place-recognition`: training a vocabulary on recorded frames, and
+//! measuring place recognition against a dive's truth.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::vision::camera::list_frames;
+use crate::vision::features::{read_image, FeatureExtractor};
+use crate::vision::frontend::ViewFeatures;
+use crate::vision::frontend::ViewFrontEnd;
+use crate::vision::vocabulary::{TrainOptions, Vocabulary};
+use crate::vision::VisionParams;
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} ({eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+/// Trains a vocabulary on the frames of `dirs` (every `step`-th image so that at most `max_images` are used).
+pub fn train(
+    params: &VisionParams,
+    dirs: &[PathBuf],
+    options: &TrainOptions,
+    max_images: usize,
+    out: &Path,
+) -> Result<Vocabulary> {
+    let mut frames = Vec::new();
+    for dir in dirs {
+        frames.extend(list_frames(dir).with_context(|| format!("listing {}", dir.display()))?);
+    }
+    if frames.is_empty() {
+        bail!("no frames (images named <UNIX µs>.jpg) in {dirs:?}");
+    }
+    let step = frames.len().div_ceil(max_images.max(1));
+    let chosen: Vec<_> = frames.iter().step_by(step).collect();
+    let mut extractor = FeatureExtractor::new(params)?;
+    let progress = bar(chosen.len() as u64, "features");
+    let mut descriptors = Vec::new();
+    let mut skipped = 0;
+    for (_, path) in &chosen {
+        match read_image(path) {
+            Ok(image) => descriptors.push(extractor.descriptors(&image)?),
+            Err(e) => {
+                skipped += 1;
+                tracing::warn!("{e}: skipped");
+            }
+        }
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    if skipped > 0 {
+        eprintln!("{skipped} images did not decode and were skipped");
+    }
+    let spinner = ProgressBar::new_spinner();
+    spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+    let vocabulary = Vocabulary::train(params.detector, &descriptors, options, |m| spinner.set_message(m.to_string()))?;
+    spinner.finish_and_clear();
+    vocabulary.save(out).with_context(|| format!("writing {}", out.display()))?;
+    Ok(vocabulary)
+}
+
+/// A truth pose: position NED (m) and yaw (rad).
+#[derive(Debug, Clone, Copy)]
+struct TruthPose {
+    t_us: u64,
+    position: Vector3<f64>,
+    yaw: f64,
+}
+
+fn load_truth(path: &Path) -> Result<Vec<TruthPose>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut poses = Vec::new();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#')) {
+        let v: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>().ok().unwrap_or_default();
+        if v.len() != 8 || !v.iter().all(|x| x.is_finite()) {
+            bail!("{}:{}: expected `t x y z qx qy qz qw`", path.display(), i + 1);
+        }
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
+        poses.push(TruthPose {
+            t_us: (v[0] * 1e6).round() as u64,
+            position: Vector3::new(v[1], v[2], v[3]),
+            yaw: q.euler_angles().2,
+        });
+    }
+    Ok(poses)
+}
+
+fn truth_at(truth: &[TruthPose], t_us: u64) -> TruthPose {
+    let i = truth.partition_point(|p| p.t_us < t_us).min(truth.len() - 1);
+    truth[i]
+}
+
+fn same_place(a: &TruthPose, b: &TruthPose, metres: f64, degrees: f64) -> bool {
+    let dyaw = (a.yaw - b.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    (a.position - b.position).norm() <= metres && dyaw.abs() <= degrees.to_radians()
+}
+
+/// Place recognition at one threshold.
+#[derive(Debug, Clone, Serialize)]
+pub struct PrPoint {
+    /// The decision threshold: least inliers with verification, least similarity without.
+    pub threshold: f64,
+    /// Matches to an earlier template of the same place / all matches to an earlier template.
+    pub precision: f64,
+    /// Revisit views matched to an earlier template of the same place / all revisit views.
+    pub recall: f64,
+    /// Matches to an earlier template, right and wrong.
+    pub true_matches: usize,
+    /// See `true_matches`.
+    pub false_matches: usize,
+    /// Views that were revisits.
+    pub revisits: usize,
+    /// Templates made.
+    pub templates: usize,
+    /// How far (metres, degrees) the wrongly matched templates' places were.
+    pub false_match_offsets: Vec<(f64, f64)>,
+}
+
+/// What `bench place-recognition` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlaceRecognition {
+    /// The detector.
+    pub detector: String,
+    /// Frames in the dive, and views processed after gating.
+    pub frames: usize,
+    /// See `frames`.
+    pub views: usize,
+    /// Mean features per view.
+    pub mean_features: f64,
+    /// Mean time per view for features + histogram, milliseconds (one core).
+    pub features_ms: f64,
+    /// At the shipped threshold, and a sweep.
+    pub at_threshold: PrPoint,
+    /// See `at_threshold`.
+    pub sweep: Vec<PrPoint>,
+}
+
+/// Evaluates place recognition on a recorded dive (`frames/` and `truth.tum`): each gated view (by distance along
+/// the true path) is matched; a revisit is a view within `metres` and `degrees` of a view at least `min_age_s`
+/// earlier; a match to an earlier template (made at least `min_age_s` before) is right when the template's place is
+/// within the same bounds.
+pub fn place_recognition(
+    params: &VisionParams,
+    dive: &Path,
+    metres: f64,
+    degrees: f64,
+    min_age_s: f64,
+) -> Result<PlaceRecognition> {
+    let truth = load_truth(&dive.join("truth.tum"))?;
+    if truth.is_empty() {
+        bail!("{}: empty truth", dive.display());
+    }
+    let frames = list_frames(&dive.join("frames"))?;
+    let mut front = ViewFrontEnd::from_params(params).context("vision front end")?;
+    // Features once per view; matching is replayed for each threshold.
+    let mut views: Vec<(TruthPose, ViewFeatures)> = Vec::new();
+    let progress = bar(frames.len() as u64, "views");
+    let (mut distance, mut last_position) = (0.0, None::<Vector3<f64>>);
+    let (mut features, mut busy_s) = (0usize, 0.0);
+    for (t_us, path) in &frames {
+        progress.inc(1);
+        let pose = truth_at(&truth, *t_us);
+        if let Some(p) = last_position {
+            distance += (pose.position - p).norm();
+        }
+        last_position = Some(pose.position);
+        if !front.due(*t_us, distance) {
+            continue;
+        }
+        let Ok(image) = read_image(path) else { continue };
+        let started = Instant::now();
+        let view = front.features(&image)?;
+        busy_s += started.elapsed().as_secs_f64();
+        features += view.features;
+        front.mark_processed(*t_us, distance);
+        views.push((pose, view));
+    }
+    progress.finish_and_clear();
+    // The sweep: min_inliers with verification, the similarity threshold without.
+    let evaluate = |threshold: f64| -> Result<PrPoint> {
+        let mut p = params.clone();
+        if p.verify {
+            p.min_inliers = threshold as u32;
+        } else {
+            p.match_threshold = threshold;
+        }
+        let mut front = ViewFrontEnd::new(&p, Vocabulary::load(&params.vocabulary_path())?)?;
+        let mut made_at: Vec<usize> = Vec::new(); // template id → view index
+        let (mut right, mut wrong, mut revisits, mut found) = (0, 0, 0, 0);
+        let mut offsets = Vec::new();
+        for (i, (pose, view)) in views.iter().enumerate() {
+            let old = |j: usize| (pose.t_us - views[j].0.t_us) as f64 * 1e-6 >= min_age_s;
+            let revisit = (0..i).any(|j| old(j) && same_place(pose, &views[j].0, metres, degrees));
+            let obs = front.match_view(pose.t_us, view.clone())?;
+            if obs.new {
+                made_at.push(i);
+            }
+            revisits += usize::from(revisit);
+            let j = made_at[obs.template as usize];
+            if !obs.new && old(j) {
+                if same_place(pose, &views[j].0, metres, degrees) {
+                    right += 1;
+                    found += usize::from(revisit);
+                } else {
+                    wrong += 1;
+                    let (a, b) = (pose, &views[j].0);
+                    let dyaw =
+                        (a.yaw - b.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+                    offsets.push(((a.position - b.position).norm(), dyaw.to_degrees()));
+                }
+            }
+        }
+        Ok(PrPoint {
+            threshold,
+            precision: if right + wrong > 0 { right as f64 / (right + wrong) as f64 } else { 1.0 },
+            recall: if revisits > 0 { found as f64 / revisits as f64 } else { 0.0 },
+            true_matches: right,
+            false_matches: wrong,
+            revisits,
+            templates: made_at.len(),
+            false_match_offsets: offsets,
+        })
+    };
+    let (at, sweep): (f64, &[f64]) = if params.verify {
+        (params.min_inliers as f64, &[6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0])
+    } else {
+        (params.match_threshold, &[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6])
+    };
+    let at_threshold = evaluate(at)?;
+    let sweep = sweep.iter().map(|&t| evaluate(t)).collect::<Result<Vec<_>>>()?;
+    let n = views.len().max(1) as f64;
+    Ok(PlaceRecognition {
+        detector: params.detector.name().into(),
+        frames: frames.len(),
+        views: views.len(),
+        mean_features: features as f64 / n,
+        features_ms: busy_s * 1e3 / n,
+        at_threshold,
+        sweep,
+    })
+}

@@ -1,0 +1,253 @@
+//! The view front end: decides which images to look at (gating), turns an image into a histogram, finds the
+//! best-matching templates through the inverted index, checks them geometrically, and either recognises one or
+//! makes the image a new template. Its output is what the core's `add_view` takes.
+
+use opencv::core::{DMatch, Mat, Point2f, Vector, CV_32F, CV_8U};
+use opencv::features2d::BFMatcher;
+use opencv::prelude::*;
+use serde::Serialize;
+
+use super::bow::{BowVector, TemplateStore};
+use super::features::{Descriptors, FeatureExtractor};
+use super::vocabulary::Vocabulary;
+use super::{Detector, VisionError, VisionParams};
+use crate::core::ViewInput;
+
+/// What one processed image gave.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ViewObservation {
+    /// The image's time, µs.
+    pub t_us: u64,
+    /// The template seen: a stored one, or the new one made of this image.
+    pub template: u64,
+    /// Similarity to it in [0, 1] (1 for a new template).
+    pub score: f64,
+    /// Whether the image became a new template.
+    pub new: bool,
+    /// The best candidates (template, similarity, verified inliers), best similarity first.
+    pub candidates: Vec<(u64, f32, u32)>,
+    /// Features found.
+    pub features: usize,
+}
+
+impl ViewObservation {
+    /// The core's input.
+    pub fn view_input(&self) -> ViewInput {
+        ViewInput { t_us: self.t_us, template: self.template, score: self.score }
+    }
+}
+
+/// Keypoints and compact descriptors kept for geometric verification (the strongest ones).
+#[derive(Debug, Clone, Default)]
+pub struct Geometry {
+    points: Vec<[f32; 2]>,
+    compact: Vec<u8>,
+    bytes_per: usize,
+}
+
+impl Geometry {
+    fn of(descriptors: &Descriptors, keep: usize) -> Self {
+        let n = descriptors.keypoints.len();
+        if n == 0 || descriptors.compact.len() % n != 0 {
+            return Self::default();
+        }
+        let bytes_per = descriptors.compact.len() / n;
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| descriptors.keypoints[b].1.total_cmp(&descriptors.keypoints[a].1).then(a.cmp(&b)));
+        order.truncate(keep);
+        let points = order.iter().map(|&i| descriptors.keypoints[i].0).collect();
+        let compact =
+            order.iter().flat_map(|&i| &descriptors.compact[i * bytes_per..(i + 1) * bytes_per]).copied().collect();
+        Self { points, compact, bytes_per }
+    }
+
+    fn len(&self) -> usize {
+        self.points.len()
+    }
+}
+
+/// An image ready to be matched.
+#[derive(Debug, Clone)]
+pub struct ViewFeatures {
+    /// The tf-idf histogram.
+    pub histogram: BowVector,
+    /// For verification.
+    pub geometry: Geometry,
+    /// Features found.
+    pub features: usize,
+}
+
+/// Gating, features, histogram, matching and verification.
+pub struct ViewFrontEnd {
+    params: VisionParams,
+    extractor: FeatureExtractor,
+    vocabulary: Vocabulary,
+    store: TemplateStore,
+    geometry: Vec<Geometry>,
+    matcher: BFMatcher,
+    last_view: Option<(u64, f64)>,
+}
+
+impl ViewFrontEnd {
+    /// A front end with its vocabulary (which must be for the configured detector).
+    pub fn new(params: &VisionParams, vocabulary: Vocabulary) -> Result<Self, VisionError> {
+        if vocabulary.detector() != params.detector {
+            return Err(VisionError::Vocabulary {
+                path: params.vocabulary_path().display().to_string(),
+                why: format!(
+                    "trained for {}, but vision.detector is {}",
+                    vocabulary.detector().name(),
+                    params.detector.name()
+                ),
+            });
+        }
+        let norm = match params.detector {
+            Detector::Sift => opencv::core::NORM_L2,
+            Detector::Orb => opencv::core::NORM_HAMMING,
+        };
+        Ok(Self {
+            extractor: FeatureExtractor::new(params)?,
+            store: TemplateStore::new(vocabulary.len()),
+            geometry: Vec::new(),
+            matcher: BFMatcher::new(norm, false)?,
+            vocabulary,
+            params: params.clone(),
+            last_view: None,
+        })
+    }
+
+    /// Loads the configured vocabulary and builds the front end.
+    pub fn from_params(params: &VisionParams) -> Result<Self, VisionError> {
+        let vocabulary = Vocabulary::load(&params.vocabulary_path())?;
+        Self::new(params, vocabulary)
+    }
+
+    /// Whether an image at `t_us`, with the vehicle `distance_m` along its path (odometry), should be looked at:
+    /// the first, then one every `gate_distance_m` or `gate_interval_s`, whichever comes first.
+    pub fn due(&self, t_us: u64, distance_m: f64) -> bool {
+        match self.last_view {
+            None => true,
+            Some((t, d)) => {
+                distance_m - d >= self.params.gate_distance_m
+                    || t_us.saturating_sub(t) as f64 * 1e-6 >= self.params.gate_interval_s
+            }
+        }
+    }
+
+    /// Restarts the gate at a view looked at `t_us`, `distance_m` along the path.
+    pub fn mark_processed(&mut self, t_us: u64, distance_m: f64) {
+        self.last_view = Some((t_us, distance_m));
+    }
+
+    /// Features, histogram and verification data of an image.
+    pub fn features(&mut self, image: &Mat) -> Result<ViewFeatures, VisionError> {
+        let descriptors = self.extractor.descriptors(image)?;
+        Ok(ViewFeatures {
+            histogram: self.vocabulary.histogram(&descriptors)?,
+            geometry: Geometry::of(&descriptors, self.params.verify_keypoints),
+            features: descriptors.rows(),
+        })
+    }
+
+    /// Looks at an image: a recognised template, or a new one.
+    pub fn process(&mut self, t_us: u64, distance_m: f64, image: &Mat) -> Result<ViewObservation, VisionError> {
+        let features = self.features(image)?;
+        self.mark_processed(t_us, distance_m);
+        self.match_view(t_us, features)
+    }
+
+    fn descriptor_mat(&self, g: &Geometry) -> Result<Mat, VisionError> {
+        let rows = g.len() as i32;
+        let (cols, kind) = (g.bytes_per as i32, CV_8U);
+        let mut mat = Mat::new_rows_cols_with_default(rows, cols, kind, opencv::core::Scalar::all(0.0))?;
+        mat.data_typed_mut::<u8>()?.copy_from_slice(&g.compact);
+        if self.params.detector == Detector::Sift {
+            let mut f = Mat::default();
+            mat.convert_to(&mut f, CV_32F, 1.0, 0.0)?;
+            return Ok(f);
+        }
+        Ok(mat)
+    }
+
+    /// RANSAC inliers of the ratio-tested matches between two images under one 2-D similarity transform.
+    fn inliers(&self, query: &Geometry, template: &Geometry) -> Result<u32, VisionError> {
+        if query.len() < 3 || template.len() < 3 {
+            return Ok(0);
+        }
+        let (q, t) = (self.descriptor_mat(query)?, self.descriptor_mat(template)?);
+        let mut knn = Vector::<Vector<DMatch>>::new();
+        self.matcher.knn_train_match(&q, &t, &mut knn, 2, &opencv::core::no_array(), false)?;
+        let (mut from, mut to) = (Vector::<Point2f>::new(), Vector::<Point2f>::new());
+        for pair in knn.iter() {
+            if pair.len() < 2 {
+                continue;
+            }
+            let (a, b) = (pair.get(0)?, pair.get(1)?);
+            if (a.distance as f64) < self.params.ratio_test * b.distance as f64 {
+                let p = query.points[a.query_idx as usize];
+                let r = template.points[a.train_idx as usize];
+                from.push(Point2f::new(p[0], p[1]));
+                to.push(Point2f::new(r[0], r[1]));
+            }
+        }
+        if from.len() < 3 {
+            return Ok(0);
+        }
+        let mut mask = Mat::default();
+        let model = opencv::calib3d::estimate_affine_partial_2d(
+            &from,
+            &to,
+            &mut mask,
+            opencv::calib3d::RANSAC,
+            self.params.ransac_px,
+            2000,
+            0.99,
+            10,
+        )?;
+        if model.empty() {
+            return Ok(0);
+        }
+        Ok(opencv::core::count_non_zero(&mask)? as u32)
+    }
+
+    /// Matching alone, for features already made: candidates by similarity through the inverted index, then (with
+    /// `verify`) the verified candidate with the most inliers; otherwise a new template.
+    pub fn match_view(&mut self, t_us: u64, view: ViewFeatures) -> Result<ViewObservation, VisionError> {
+        let found = self.store.query(&view.histogram, self.params.candidates);
+        let mut candidates = Vec::with_capacity(found.len());
+        let mut best: Option<(u32, f32, u32)> = None;
+        for (id, similarity) in found {
+            let mut inliers = 0;
+            if self.params.verify && similarity as f64 >= self.params.candidate_threshold {
+                inliers = self.inliers(&view.geometry, &self.geometry[id as usize])?;
+                if inliers >= self.params.min_inliers && best.is_none_or(|(_, _, n)| inliers > n) {
+                    best = Some((id, similarity, inliers));
+                }
+            } else if !self.params.verify && similarity as f64 >= self.params.match_threshold && best.is_none() {
+                best = Some((id, similarity, 0));
+            }
+            candidates.push((id as u64, similarity, inliers));
+        }
+        let features = view.features;
+        Ok(match best {
+            Some((id, score, _)) => {
+                ViewObservation { t_us, template: id as u64, score: score as f64, new: false, candidates, features }
+            }
+            None => {
+                let id = self.store.insert(t_us, view.histogram);
+                self.geometry.push(view.geometry);
+                ViewObservation { t_us, template: id as u64, score: 1.0, new: true, candidates, features }
+            }
+        })
+    }
+
+    /// Templates stored.
+    pub fn templates(&self) -> usize {
+        self.store.len()
+    }
+
+    /// The store (for its templates' times).
+    pub fn store(&self) -> &TemplateStore {
+        &self.store
+    }
+}

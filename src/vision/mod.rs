@@ -1,0 +1,203 @@
+//! Vision at the edge (OpenCV): camera images → local-view observations for the core (the paper's §III-B.1).
+//!
+//! - [`features`]: keypoints and descriptors (SIFT by default, ORB as the fast option), with optional underwater
+//!   preprocessing (grey, CLAHE).
+//! - [`vocabulary`]: k-means visual words with their inverse document frequencies, trained, saved and loaded.
+//! - [`bow`]: tf-idf histograms and the inverted-index template store (pure Rust).
+//! - [`frontend`]: gating, histogram, matching: a view cell's template id and score, or a new template.
+//! - [`camera`]: the sources (V4L2, video file, RTSP, GStreamer, `dir:`), reopened with back-off.
+
+pub mod bow;
+pub mod camera;
+pub mod features;
+pub mod frontend;
+pub mod vocabulary;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::core::ParamsError;
+
+/// Something vision could not do.
+#[derive(Debug, Error)]
+pub enum VisionError {
+    /// OpenCV refused.
+    #[error("OpenCV: {0}")]
+    OpenCv(#[from] opencv::Error),
+    /// An image that does not decode.
+    #[error("image {0} does not decode")]
+    Decode(String),
+    /// A file that cannot be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A vocabulary that does not fit.
+    #[error("vocabulary {path}: {why}")]
+    Vocabulary {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// A camera source that cannot be used.
+    #[error("camera {0}: {1}")]
+    Camera(String, String),
+}
+
+/// The feature detector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Detector {
+    /// SIFT: 128 floats per keypoint.
+    Sift,
+    /// ORB: 256 bits per keypoint (unpacked to 0/1 floats, so squared L2 distance is the Hamming distance).
+    Orb,
+}
+
+impl Detector {
+    /// Its name in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Detector::Sift => "sift",
+            Detector::Orb => "orb",
+        }
+    }
+
+    /// Descriptor length in floats.
+    pub fn descriptor_len(self) -> usize {
+        match self {
+            Detector::Sift => 128,
+            Detector::Orb => 256,
+        }
+    }
+}
+
+/// Vision settings (`[vision]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VisionParams {
+    /// `sift` or `orb`.
+    pub detector: Detector,
+    /// Keypoints kept per image (the strongest).
+    pub max_features: u32,
+    /// SIFT's contrast threshold (lower: more keypoints in low-contrast water).
+    pub sift_contrast_threshold: f64,
+    /// ORB's FAST threshold (lower: more keypoints).
+    pub orb_fast_threshold: u32,
+    /// Images wider than this are resized to it before detection, pixels (0: never).
+    pub resize_width_px: u32,
+    /// Contrast-limited adaptive histogram equalisation before detection (helps in turbid, unevenly lit water).
+    pub clahe: bool,
+    /// CLAHE clip limit.
+    pub clahe_clip_limit: f64,
+    /// CLAHE tiles per side.
+    pub clahe_tiles: u32,
+    /// The vocabulary file; empty: `params/vocabulary-<detector>.json`.
+    pub vocabulary: String,
+    /// A template whose cosine similarity with the image is at least this is recognised, in [0, 1]; otherwise
+    /// the image becomes a new template.
+    pub match_threshold: f64,
+    /// Candidates kept for logging and checked by geometric verification.
+    pub candidates: usize,
+    /// Check candidates geometrically: descriptor matches (ratio test) that agree on one 2-D similarity transform
+    /// (OpenCV RANSAC). With it a candidate is recognised when its similarity is at least `candidate_threshold`
+    /// and it has at least `min_inliers` inliers (the most inliers wins); without it, `match_threshold` decides.
+    pub verify: bool,
+    /// Least similarity of a candidate worth verifying, [0, 1].
+    pub candidate_threshold: f64,
+    /// Least RANSAC inliers for a verified match.
+    pub min_inliers: u32,
+    /// Lowe's ratio test for descriptor matches.
+    pub ratio_test: f64,
+    /// RANSAC reprojection threshold, pixels.
+    pub ransac_px: f64,
+    /// Keypoints kept per template for verification (the strongest).
+    pub verify_keypoints: usize,
+    /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
+    pub gate_distance_m: f64,
+    /// … or this long has passed, seconds.
+    pub gate_interval_s: f64,
+}
+
+impl Default for VisionParams {
+    fn default() -> Self {
+        Self {
+            detector: Detector::Sift,
+            max_features: 800,
+            sift_contrast_threshold: 0.02,
+            orb_fast_threshold: 20,
+            resize_width_px: 640,
+            clahe: true,
+            clahe_clip_limit: 2.0,
+            clahe_tiles: 8,
+            vocabulary: String::new(),
+            match_threshold: 0.3,
+            candidates: 5,
+            verify: true,
+            candidate_threshold: 0.1,
+            min_inliers: 20,
+            ratio_test: 0.75,
+            ransac_px: 5.0,
+            verify_keypoints: 500,
+            gate_distance_m: 1.0,
+            gate_interval_s: 5.0,
+        }
+    }
+}
+
+impl VisionParams {
+    /// Checks every value against its range.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        let bad = |key, value: String, reason| Err(ParamsError::OutOfRange { key, value, reason });
+        if self.max_features == 0 {
+            return bad("vision.max_features", "0".into(), "must be at least 1");
+        }
+        if !(self.clahe_clip_limit.is_finite() && self.clahe_clip_limit > 0.0) {
+            return bad("vision.clahe_clip_limit", self.clahe_clip_limit.to_string(), "must be > 0");
+        }
+        if self.clahe_tiles == 0 {
+            return bad("vision.clahe_tiles", "0".into(), "must be at least 1");
+        }
+        for (key, v) in [
+            ("vision.match_threshold", self.match_threshold),
+            ("vision.candidate_threshold", self.candidate_threshold),
+            ("vision.ratio_test", self.ratio_test),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(key, v.to_string(), "must be in [0, 1]");
+            }
+        }
+        if !(self.ransac_px.is_finite() && self.ransac_px > 0.0) {
+            return bad("vision.ransac_px", self.ransac_px.to_string(), "must be > 0");
+        }
+        if self.candidates == 0 || self.verify_keypoints < 3 {
+            return bad("vision.candidates", self.candidates.to_string(), "candidates ≥ 1 and verify_keypoints ≥ 3");
+        }
+        for (key, v) in
+            [("vision.gate_distance_m", self.gate_distance_m), ("vision.gate_interval_s", self.gate_interval_s)]
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, v.to_string(), "must be a finite number ≥ 0");
+            }
+        }
+        Ok(())
+    }
+
+    /// The vocabulary file to use.
+    pub fn vocabulary_path(&self) -> std::path::PathBuf {
+        if self.vocabulary.is_empty() {
+            let name = format!("params/vocabulary-{}.json", self.detector.name());
+            let local = std::path::PathBuf::from(&name);
+            if local.exists() {
+                return local;
+            }
+            // Run from elsewhere than the repository: the shipped one.
+            return std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name);
+        }
+        self.vocabulary.clone().into()
+    }
+}
