@@ -44,6 +44,8 @@ pub struct ProgramParams {
     pub companion: crate::app::companion::CompanionParams,
     /// The camera front end.
     pub vision: crate::vision::VisionParams,
+    /// The MCAP dive log.
+    pub log: crate::dive_log::LogParams,
 }
 
 /// Removes `[name]` from `table` and parses it (defaults when absent).
@@ -59,7 +61,7 @@ fn take_section<T: DeserializeOwned + Default>(
 
 impl ProgramParams {
     /// Parses a parameter file: `[inputs]` for the input settings, `[companion]` for the link and output, `[vision]`
-    /// for the camera front end, every
+    /// for the camera front end, `[log]` for the MCAP dive log, every
     /// other section for the core. Unknown keys and out-of-range values are errors naming the key.
     pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
         use crate::core::ParamsError;
@@ -70,8 +72,10 @@ impl ProgramParams {
         companion.validate()?;
         let vision: crate::vision::VisionParams = take_section(&mut table, "vision")?;
         vision.validate()?;
+        let log: crate::dive_log::LogParams = take_section(&mut table, "log")?;
+        log.validate()?;
         let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision })
+        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision, log })
     }
 
     /// Reads a parameter file.

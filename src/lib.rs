@@ -5,11 +5,14 @@
 //! - [`app`]: the commands' wiring: the companion logic, `run`, `replay`, the benchmarks.
 //! - [`config`]: loading parameter files.
 //! - [`mavlink`]: .tlog reading, frame splitting and the estimates' encoding.
+//! - [`dive_log`]: the MCAP dive log for Foxglove.
+//! - [`vision`]: camera images → view observations (OpenCV).
 //! - [`link`]: the MAVLink transports (UDP, TCP, serial) with reconnection, and the one clock of all inputs.
 
 pub mod app;
 pub mod config;
 pub mod core;
+pub mod dive_log;
 pub mod link;
 pub mod mavlink;
 pub mod vision;

@@ -7,15 +7,19 @@ use clap::{Parser, Subcommand};
 
 use hippo3d::app::case_study_one::{self, Config};
 use hippo3d::app::companion::{AutopilotChoice, CompanionOptions, DvlSource, GeoOrigin};
+use hippo3d::app::companion::{Companion, Drained};
 use hippo3d::app::replay::{self, ReplayOptions, ReplaySink};
 use hippo3d::app::run::{self, RunOptions};
 use hippo3d::app::{eval, vision_tools};
 use hippo3d::config::{load_toml, ProgramParams};
+use hippo3d::dive_log::DiveLog;
 use hippo3d::link::{Clock, Link, LinkAddr};
 use hippo3d::mavlink::frames::encode_v2;
 use hippo3d::vision::camera::CameraSource;
+use hippo3d::vision::frontend::ViewObservation;
 use hippo3d::vision::vocabulary::TrainOptions;
 use hippo3d::vision::Detector;
+use mavlink::dialects::ardupilotmega::MavMessage;
 
 #[derive(Parser)]
 #[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
@@ -85,6 +89,9 @@ enum Command {
         /// Send the estimates (and heartbeats) to this link, e.g. udpout:127.0.0.1:14550.
         #[arg(long)]
         send: Option<String>,
+        /// Write the dive log (MCAP, for Foxglove) here.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
         /// ardupilot, px4, or auto: whose covariance encoding to use.
         #[arg(long, default_value = "auto")]
         autopilot: String,
@@ -258,30 +265,33 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
-        Command::Replay { tlog, params, trajectory, dead_reckoning, frames, realtime, send, autopilot, json } => {
+        Command::Replay { tlog, params, trajectory, dead_reckoning, frames, realtime, send, mcap, autopilot, json } => {
             let params = load_params(params.as_deref())?;
             let options = ReplayOptions {
                 realtime,
                 frames,
                 companion: CompanionOptions { autopilot: parse_autopilot(&autopilot)?, ..Default::default() },
             };
-            let (summary, output) = match send {
-                Some(addr) => {
-                    let addr = LinkAddr::parse(&addr)?;
-                    let runtime = tokio::runtime::Builder::new_multi_thread()
-                        .worker_threads(1)
-                        .enable_all()
-                        .build()
-                        .context("starting the async runtime")?;
-                    let link =
-                        runtime.block_on(Link::open(&addr, Clock::new())).with_context(|| format!("opening {addr}"))?;
-                    let mut sink = SendSink(link);
-                    let result = replay::replay(&tlog, &params, &options, &mut sink)?;
-                    runtime.block_on(sink.0.flush(std::time::Duration::from_secs(2)));
-                    result
-                }
-                None => replay::replay(&tlog, &params, &options, &mut ())?,
-            };
+            let mut outputs = ReplayOutputs::default();
+            if let Some(path) = &mcap {
+                let log = DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?;
+                outputs.log = Some(log);
+            }
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()
+                .context("starting the async runtime")?;
+            if let Some(addr) = send {
+                let addr = LinkAddr::parse(&addr)?;
+                let link =
+                    runtime.block_on(Link::open(&addr, Clock::new())).with_context(|| format!("opening {addr}"))?;
+                outputs.send = Some(link);
+            }
+            let (summary, output) = replay::replay(&tlog, &params, &options, &mut outputs)?;
+            if let Some(link) = &outputs.send {
+                runtime.block_on(link.flush(std::time::Duration::from_secs(2)));
+            }
             if let Some(path) = &trajectory {
                 replay::write_tum(path, &output.published)?;
             }
@@ -492,13 +502,43 @@ fn parse_dvl(text: &str) -> Result<(DvlSource, Option<String>)> {
     }
 }
 
-/// `replay --send`: every frame the companion produces goes out on the link.
-struct SendSink(Link);
+/// Where a replay's outputs go: the estimates to a link (`--send`), everything to the dive log (`--mcap`).
+#[derive(Default)]
+struct ReplayOutputs {
+    send: Option<Link>,
+    log: Option<DiveLog>,
+}
 
-impl ReplaySink for SendSink {
-    fn take(&mut self, _t_us: u64, drained: &hippo3d::app::companion::Drained) -> Result<()> {
-        for (header, message) in &drained.messages {
-            self.0.send_blocking(encode_v2(*header, message));
+impl ReplaySink for ReplayOutputs {
+    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()> {
+        if let Some(link) = &self.send {
+            for (header, message) in &drained.messages {
+                link.send_blocking(encode_v2(*header, message));
+            }
+        }
+        if let Some(log) = &mut self.log {
+            log.companion(t_us, drained, companion.slam())?;
+        }
+        Ok(())
+    }
+
+    fn mavlink_in(&mut self, t_us: u64, header: &mavlink::MavHeader, message: &MavMessage) -> Result<()> {
+        if let Some(log) = &mut self.log {
+            log.mavlink_in(t_us, header, message)?;
+        }
+        Ok(())
+    }
+
+    fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<()> {
+        if let Some(log) = &mut self.log {
+            log.view(jpeg, view)?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, t_us: u64, companion: &Companion) -> Result<()> {
+        if let Some(log) = self.log.take() {
+            log.finish(t_us, companion.slam())?;
         }
         Ok(())
     }

@@ -20,6 +20,8 @@ fn default_toml_equals_the_defaults_in_code() {
     let inputs = file.remove("inputs").expect("an [inputs] section");
     let companion = file.remove("companion").expect("a [companion] section");
     let vision = file.remove("vision").expect("a [vision] section");
+    let log = file.remove("log").expect("a [log] section");
+    assert_eq!(log, toml::Value::try_from(hippo3d::dive_log::LogParams::default()).unwrap());
     assert_eq!(vision, toml::Value::try_from(hippo3d::vision::VisionParams::default()).unwrap());
     assert_eq!(toml::Value::Table(file), toml::Value::try_from(Params::default()).unwrap());
     assert_eq!(inputs, toml::Value::try_from(InputParams::default()).unwrap());

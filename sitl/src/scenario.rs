@@ -158,13 +158,21 @@ pub struct AttitudeSpec {
     pub noise_rad: f64,
     /// σ of the yaw random walk, radians per √second (slow compass drift).
     pub yaw_drift_rad_per_sqrt_s: f64,
+    /// A constant drift of the heading, radians per second (a gyro-integrated heading without a usable compass).
+    pub yaw_rate_bias_radps: f64,
     /// Also send ATTITUDE_QUATERNION.
     pub quaternion: bool,
 }
 
 impl Default for AttitudeSpec {
     fn default() -> Self {
-        Self { rate_hz: 50.0, noise_rad: 0.002, yaw_drift_rad_per_sqrt_s: 0.0005, quaternion: false }
+        Self {
+            rate_hz: 50.0,
+            noise_rad: 0.002,
+            yaw_drift_rad_per_sqrt_s: 0.0005,
+            yaw_rate_bias_radps: 0.0,
+            quaternion: false,
+        }
     }
 }
 

@@ -245,7 +245,8 @@ impl<'a> Streams<'a> {
                 let rng = &mut self.streams[k].rng;
                 // The yaw drift is the compass's: one random walk, advanced by the ATTITUDE stream.
                 if kind == StreamKind::Attitude {
-                    self.yaw_drift_rad += normal(a.yaw_drift_rad_per_sqrt_s * period.sqrt()).sample(rng);
+                    self.yaw_drift_rad +=
+                        normal(a.yaw_drift_rad_per_sqrt_s * period.sqrt()).sample(rng) + a.yaw_rate_bias_radps * period;
                 }
                 let (roll, pitch, yaw) = truth.euler();
                 let roll = roll + noise.sample(rng);

@@ -15,6 +15,7 @@ use crate::core::StepOutput;
 use crate::mavlink::tlog::TlogReader;
 use crate::vision::camera::list_frames;
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
+use mavlink::dialects::ardupilotmega::MavMessage;
 
 /// What a replay did.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -84,8 +85,18 @@ pub struct ReplayOutput {
 
 /// Receives what the replay produces as it goes (frames to send, MCAP logging).
 pub trait ReplaySink {
-    /// Everything the companion produced up to `t_us`.
-    fn take(&mut self, t_us: u64, drained: &Drained) -> Result<()>;
+    /// Everything the companion produced up to `t_us` (and the companion, for its SLAM's state).
+    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()>;
+
+    /// A message read from the log at `t_us`.
+    fn mavlink_in(&mut self, _t_us: u64, _header: &mavlink::MavHeader, _message: &MavMessage) -> Result<()> {
+        Ok(())
+    }
+
+    /// The replay ended at `t_us` (after the companion's shutdown).
+    fn finish(&mut self, _t_us: u64, _companion: &Companion) -> Result<()> {
+        Ok(())
+    }
 
     /// A camera frame was looked at (its encoded bytes and what vision made of it).
     fn view(&mut self, _jpeg: &[u8], _view: &ViewObservation) -> Result<()> {
@@ -94,7 +105,7 @@ pub trait ReplaySink {
 }
 
 impl ReplaySink for () {
-    fn take(&mut self, _: u64, _: &Drained) -> Result<()> {
+    fn take(&mut self, _: u64, _: &Drained, _: &Companion) -> Result<()> {
         Ok(())
     }
 }
@@ -129,7 +140,7 @@ pub fn replay(
     let collect =
         |companion: &mut Companion, sink: &mut dyn ReplaySink, t_us: u64, output: &mut ReplayOutput| -> Result<()> {
             let drained = companion.drain();
-            sink.take(t_us, &drained)?;
+            sink.take(t_us, &drained, companion)?;
             output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
             output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
             output.events.extend(drained.events);
@@ -199,11 +210,13 @@ pub fn replay(
         *summary.messages.entry(record.message.message_name().to_string()).or_default() += 1;
         companion.tick(t_us);
         companion.on_mavlink(t_us, &record.header, &record.message);
+        sink.mavlink_in(t_us, &record.header, &record.message)?;
         collect(&mut companion, sink, t_us, &mut output)?;
     }
     if let Some(t_us) = last {
         companion.shutdown(t_us);
         collect(&mut companion, sink, t_us, &mut output)?;
+        sink.finish(t_us, &companion)?;
     }
     let stats = &companion.stats;
     summary.corrupt_records = reader.corrupt_records;

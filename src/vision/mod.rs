@@ -143,7 +143,7 @@ impl Default for VisionParams {
             ratio_test: 0.75,
             ransac_px: 5.0,
             verify_keypoints: 500,
-            gate_distance_m: 1.0,
+            gate_distance_m: 0.75,
             gate_interval_s: 5.0,
         }
     }
