@@ -3,9 +3,11 @@
 
 SHELL := /bin/bash
 CARGO ?= cargo
-# Debian packages the build needs: OpenCV and libclang for the vision front end's bindings, pkg-config, and
-# fontconfig/freetype with a font for the plots' text.
-APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core
+# Debian packages the build needs: OpenCV and libclang for the vision front end's bindings, pkg-config,
+# fontconfig/freetype with a font for the plots' text, and GStreamer's base and good plugins for camera pipelines
+# (videotestsrc in the tests; udpsrc/rtph264depay for a BlueROV2's camera stream).
+APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core \
+	gstreamer1.0-plugins-base gstreamer1.0-plugins-good
 
 .PHONY: demo test deps bench fmt clippy
 
@@ -20,19 +22,17 @@ deps:
 	fi
 	@command -v $(CARGO) >/dev/null || { echo "cargo not found: install Rust (https://rustup.rs)"; exit 1; }
 
-# Until the end-to-end dive demo lands, the demo is the paper's Case Study One: table and figure.
+# A simulated pipeline-inspection dive end to end (generated once, then reused): MCAP, plot, table.
 demo: deps
-	$(CARGO) build --release --locked
-	mkdir -p demo
-	./target/release/hippo3d bench case-study-one --seeds 1-10 --plot demo/case-study-one.png
-	@echo "figure: demo/case-study-one.png"
+	$(CARGO) build --release --locked --workspace
+	./target/release/hippo3d demo --scenario sitl/scenarios/pipeline.toml --out demo
 
 test: deps
 	$(CARGO) build --release --locked --workspace --all-targets
 	$(CARGO) test --release --locked --workspace
 
 bench: deps
-	$(CARGO) bench --locked --bench pose_cells
+	$(CARGO) bench --locked --bench pose_cells --bench vision
 
 fmt:
 	$(CARGO) fmt --all

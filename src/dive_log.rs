@@ -64,9 +64,9 @@ impl Default for LogParams {
     fn default() -> Self {
         Self {
             camera_every: 5,
-            trajectory_period_s: 2.0,
+            trajectory_period_s: 10.0,
             trajectory_spacing_s: 1.0,
-            map_period_s: 1.0,
+            map_period_s: 5.0,
             pose_cells_period_s: 1.0,
             flush_period_s: 1.0,
             mavlink: true,

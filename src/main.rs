@@ -10,7 +10,7 @@ use hippo3d::app::companion::{AutopilotChoice, CompanionOptions, DvlSource, GeoO
 use hippo3d::app::companion::{Companion, Drained};
 use hippo3d::app::replay::{self, ReplayOptions, ReplaySink};
 use hippo3d::app::run::{self, RunOptions};
-use hippo3d::app::{eval, vision_tools};
+use hippo3d::app::{eval, map_summary, vision_tools};
 use hippo3d::config::{load_toml, ProgramParams};
 use hippo3d::dive_log::DiveLog;
 use hippo3d::link::{Clock, Link, LinkAddr};
@@ -116,6 +116,37 @@ enum Command {
         /// RPE segment length, metres.
         #[arg(long, default_value_t = 10.0)]
         segment: f64,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A simulated dive end to end: generate it (or reuse it), replay it through the whole pipeline (vision
+    /// included), write dive.mcap, demo.png and the trajectories, and compare dead reckoning with Hippo 3D.
+    Demo {
+        /// The scenario.
+        #[arg(long, default_value = "sitl/scenarios/pipeline.toml")]
+        scenario: PathBuf,
+        /// The output directory.
+        #[arg(long, default_value = "demo")]
+        out: PathBuf,
+        /// Parameter file.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Summarise a dive log (MCAP): duration, topics and counts, experiences, links, loop closures; export the
+    /// final map and the published trajectory.
+    Map {
+        /// The .mcap file.
+        file: PathBuf,
+        /// Write the final experience map here (JSON: experiences, odometry and loop-closure links).
+        #[arg(long)]
+        export: Option<PathBuf>,
+        /// Write the published trajectory here (TUM).
+        #[arg(long)]
+        trajectory: Option<PathBuf>,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -384,6 +415,78 @@ fn main() -> Result<()> {
                         r.final_error_m,
                         r.path_length_m
                     );
+                }
+            }
+            Ok(())
+        }
+        Command::Demo { scenario, out, params, json } => {
+            let params = load_params(params.as_deref())?;
+            let r = hippo3d::app::demo::run(&params, &scenario, &out)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+                return Ok(());
+            }
+            let rtf = r.replay.real_time_factor;
+            println!();
+            println!(
+                "{:<16} {:>8} {:>11} {:>9} {:>7} {:>14} {:>12}",
+                "", "ATE m", "ATE SE3 m", "final m", "RPE %", "loop closures", "× real time"
+            );
+            let (d, h) = (&r.dead_reckoning, &r.hippo3d);
+            println!(
+                "{:<16} {:>8.2} {:>11.2} {:>9.2} {:>7.2} {:>14} {:>12}",
+                "dead reckoning", d.ate_rmse_m, d.ate_aligned_rmse_m, d.final_error_m, d.rpe_percent, "-", "-"
+            );
+            println!(
+                "{:<16} {:>8.2} {:>11.2} {:>9.2} {:>7.2} {:>14} {:>12.0}",
+                "Hippo 3D",
+                h.ate_rmse_m,
+                h.ate_aligned_rmse_m,
+                h.final_error_m,
+                h.rpe_percent,
+                r.replay.loop_closures,
+                rtf
+            );
+            println!();
+            println!(
+                "{:.0} s dive, {:.0} m; Hippo 3D ATE = {:.2} × dead reckoning; {} camera views, {} templates, {} recognised",
+                r.replay.duration_s, h.path_length_m, r.ate_ratio, r.replay.frames_processed, r.replay.templates, r.replay.views_recognised
+            );
+            println!(
+                "plot: {}   trajectories: {}/hippo3d.tum, {}/dead_reckoning.tum",
+                r.plot.display(),
+                out.display(),
+                out.display()
+            );
+            println!(
+                "open the dive in Foxglove: foxglove-studio {}   (or https://app.foxglove.dev → Open local file)",
+                r.mcap.display()
+            );
+            Ok(())
+        }
+        Command::Map { file, export, trajectory, json } => {
+            let summary = map_summary::summarise(&file)?;
+            if let Some(path) = &export {
+                std::fs::write(path, serde_json::to_string_pretty(&summary.map)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if let Some(path) = &trajectory {
+                replay::write_tum(path, &summary.trajectory)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "{}: {:.0} s{}, {} experiences, {} links, {} loop closures",
+                    file.display(),
+                    summary.duration_s,
+                    if summary.finished { "" } else { " (not finished: read up to its last whole chunk)" },
+                    summary.experiences,
+                    summary.links,
+                    summary.loop_closures
+                );
+                for (topic, t) in &summary.topics {
+                    println!("  {topic:<26} {:<26} {:>7}", t.schema, t.messages);
                 }
             }
             Ok(())

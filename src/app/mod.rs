@@ -2,9 +2,11 @@
 
 pub mod case_study_one;
 pub mod companion;
+pub mod demo;
 pub mod dvl;
 pub mod eval;
 pub mod inputs;
+pub mod map_summary;
 pub mod plot;
 pub mod replay;
 pub mod run;

@@ -52,6 +52,8 @@ pub struct ReplaySummary {
     pub views: usize,
     /// Experiences at the end.
     pub experiences: usize,
+    /// Links between experiences at the end (odometry and loop closures).
+    pub links: usize,
     /// Loop closures.
     pub loop_closures: usize,
     /// Estimates published, and resets announced in them.
@@ -232,6 +234,7 @@ pub fn replay(
     summary.estimates = stats.estimates;
     summary.resets = stats.resets;
     summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
+    summary.links = companion.slam().experience_map().map_or(0, |m| m.links().len());
     summary.duration_s = match (first, last) {
         (Some(a), Some(b)) => (b - a) as f64 * 1e-6,
         _ => 0.0,

@@ -241,6 +241,12 @@ impl ViewFrontEnd {
         })
     }
 
+    /// Stores an image as a template without matching it (to build a map ahead, and for benchmarks).
+    pub fn add_template(&mut self, t_us: u64, view: ViewFeatures) -> u64 {
+        self.geometry.push(view.geometry);
+        self.store.insert(t_us, view.histogram) as u64
+    }
+
     /// Templates stored.
     pub fn templates(&self) -> usize {
         self.store.len()

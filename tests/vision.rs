@@ -1,0 +1,258 @@
+//! The vision front end on frames the simulator renders (`revisit.toml`: two laps of a small rectangle, 1 Hz).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use hippo3d::vision::bow::BowVector;
+use hippo3d::vision::camera::{list_frames, Camera, CameraSource};
+use hippo3d::vision::features::{read_image, FeatureExtractor};
+use hippo3d::vision::frontend::ViewFrontEnd;
+use hippo3d::vision::vocabulary::{TrainOptions, Vocabulary};
+use hippo3d::vision::{Detector, VisionParams};
+use opencv::prelude::*;
+
+fn sitl_binary() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap();
+    let bin = dir.join("hippo3d-sitl");
+    assert!(bin.exists(), "{} is missing: build the workspace first (`make test` does)", bin.display());
+    bin
+}
+
+/// The revisit dive, generated once for all the tests of this file.
+fn dive() -> &'static Path {
+    static DIVE: OnceLock<PathBuf> = OnceLock::new();
+    DIVE.get_or_init(|| {
+        let out = std::env::temp_dir().join(format!("hippo3d-vision-{}", std::process::id()));
+        let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/revisit.toml");
+        let run = Command::new(sitl_binary())
+            .args(["generate", "--scenario"])
+            .arg(&scenario)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        out
+    })
+}
+
+/// Truth (t µs, north, east, yaw rad) of the dive.
+fn truth() -> Vec<(u64, f64, f64, f64)> {
+    std::fs::read_to_string(dive().join("truth.tum"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
+            ((v[0] * 1e6).round() as u64, v[1], v[2], q.euler_angles().2)
+        })
+        .collect()
+}
+
+fn pose_at(truth: &[(u64, f64, f64, f64)], t_us: u64) -> (f64, f64, f64) {
+    let i = truth.partition_point(|p| p.0 < t_us).min(truth.len() - 1);
+    (truth[i].1, truth[i].2, truth[i].3)
+}
+
+#[test]
+fn a_vocabulary_trains_saves_and_loads_to_the_same_words() {
+    let params = VisionParams { max_features: 300, ..Default::default() };
+    let mut extractor = FeatureExtractor::new(&params).unwrap();
+    let frames = list_frames(&dive().join("frames")).unwrap();
+    let descriptors: Vec<_> =
+        frames.iter().step_by(6).map(|(_, p)| extractor.descriptors(&read_image(p).unwrap()).unwrap()).collect();
+    let options = TrainOptions {
+        words: 40,
+        per_image: 100,
+        max_descriptors: 3000,
+        iterations: 10,
+        seed: 7,
+        trained_on: vec!["revisit".into()],
+    };
+    let trained = Vocabulary::train(Detector::Sift, &descriptors, &options, |_| {}).unwrap();
+    let path = std::env::temp_dir().join(format!("hippo3d-vocab-{}.json", std::process::id()));
+    trained.save(&path).unwrap();
+    let loaded = Vocabulary::load(&path).unwrap();
+    assert_eq!((loaded.len(), loaded.detector()), (40, Detector::Sift));
+    assert_eq!(loaded.idf(), trained.idf());
+    assert_eq!(loaded.trained_on(), ["revisit".to_string()]);
+    for d in &descriptors[..5] {
+        assert_eq!(loaded.words(d).unwrap(), trained.words(d).unwrap());
+    }
+    assert!(trained.idf().iter().all(|v| v.is_finite() && *v >= 0.0));
+    // Training twice with the same seed gives the same vocabulary.
+    let again = Vocabulary::train(Detector::Sift, &descriptors, &options, |_| {}).unwrap();
+    assert_eq!(again.words(&descriptors[3]).unwrap(), trained.words(&descriptors[3]).unwrap());
+    // A damaged file is refused with a message naming it.
+    std::fs::write(&path, "{\"format\": \"other\"}").unwrap();
+    let err = Vocabulary::load(&path).err().unwrap().to_string();
+    assert!(err.contains(&path.display().to_string()), "{err}");
+}
+
+#[test]
+fn the_same_frame_gives_the_same_histogram() {
+    let mut front = ViewFrontEnd::from_params(&VisionParams::default()).unwrap();
+    let (_, path) = &list_frames(&dive().join("frames")).unwrap()[20];
+    let image = read_image(path).unwrap();
+    let a = front.features(&image).unwrap();
+    let b = front.features(&image).unwrap();
+    assert_eq!(a.histogram, b.histogram);
+    assert!(a.features > 50 && !a.histogram.is_empty());
+    let norm: f32 = a.histogram.0.iter().map(|(_, v)| v * v).sum();
+    assert!((norm - 1.0).abs() < 1e-4, "L2-normalised: {norm}");
+    assert!((a.histogram.similarity(&b.histogram) - 1.0).abs() < 1e-4);
+    assert_eq!(BowVector::default().similarity(&a.histogram), 0.0);
+}
+
+#[test]
+fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
+    let frames = list_frames(&dive().join("frames")).unwrap();
+    let truth = truth();
+    let t0 = frames[0].0;
+    for detector in [Detector::Sift, Detector::Orb] {
+        let params = VisionParams { detector, ..Default::default() };
+        let mut front = ViewFrontEnd::from_params(&params).unwrap();
+        // A textured first-lap view on the first long side (the seabed here is mostly sand: ORB's corners are
+        // sparse on some frames), and the second-lap frame nearest to it in place and heading.
+        let (ta, pa) = frames[10..40]
+            .iter()
+            .find(|(_, p)| front.features(&read_image(p).unwrap()).unwrap().features >= 150)
+            .expect("a textured frame");
+        let a = pose_at(&truth, *ta);
+        let (tb, pb) = frames
+            .iter()
+            .filter(|(t, _)| (t - t0) as f64 * 1e-6 > 50.0)
+            .min_by(|x, y| {
+                let d = |t: u64| {
+                    let p = pose_at(&truth, t);
+                    (p.0 - a.0).hypot(p.1 - a.1) + (p.2 - a.2).abs()
+                };
+                d(x.0).total_cmp(&d(y.0))
+            })
+            .unwrap();
+        let b = pose_at(&truth, *tb);
+        assert!((b.0 - a.0).hypot(b.1 - a.1) < 1.0, "the second lap passes the same place");
+        let first = front.process(*ta, 0.0, &read_image(pa).unwrap()).unwrap();
+        assert!(first.new);
+        let revisit = front.process(*tb, 60.0, &read_image(pb).unwrap()).unwrap();
+        assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
+        assert_eq!(revisit.template, first.template);
+        assert!(revisit.candidates[0].2 >= params.min_inliers, "{detector:?}: verified: {revisit:?}");
+        // A place at least 5 m away on the other long side.
+        let (tc, pc) = frames
+            .iter()
+            .find(|(t, _)| {
+                let p = pose_at(&truth, *t);
+                (p.0 - a.0).hypot(p.1 - a.1) > 5.0 && (t - t0) as f64 * 1e-6 < 50.0
+            })
+            .unwrap();
+        let far = front.process(*tc, 10.0, &read_image(pc).unwrap()).unwrap();
+        assert!(far.new || far.template != first.template, "{detector:?}: a far place is not the first: {far:?}");
+    }
+}
+
+#[test]
+fn a_front_end_refuses_a_vocabulary_of_another_detector() {
+    let orb = VisionParams { detector: Detector::Orb, ..Default::default() };
+    let sift_vocabulary = Vocabulary::load(&VisionParams::default().vocabulary_path()).unwrap();
+    let err = ViewFrontEnd::new(&orb, sift_vocabulary).err().unwrap().to_string();
+    assert!(err.contains("trained for sift"), "{err}");
+}
+
+#[test]
+fn every_camera_source_kind_opens_and_a_corrupt_image_is_skipped() {
+    assert_eq!(CameraSource::parse("/dev/video0").unwrap(), CameraSource::Device("/dev/video0".into()));
+    assert_eq!(CameraSource::parse("2").unwrap(), CameraSource::DeviceIndex(2));
+    assert_eq!(
+        CameraSource::parse("rtsp://192.168.2.2:8554/cam").unwrap(),
+        CameraSource::Url("rtsp://192.168.2.2:8554/cam".into())
+    );
+    assert!(matches!(CameraSource::parse("gst:videotestsrc ! appsink").unwrap(), CameraSource::Gstreamer(_)));
+    let frames = list_frames(&dive().join("frames")).unwrap();
+    let tmp = std::env::temp_dir().join(format!("hippo3d-camera-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+
+    // A video file, written with OpenCV's own MJPEG encoder.
+    let video = tmp.join("dive.avi");
+    let first = read_image(&frames[0].1).unwrap();
+    let size = first.size().unwrap();
+    let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut writer = opencv::videoio::VideoWriter::new_with_backend(
+        video.to_str().unwrap(),
+        opencv::videoio::CAP_OPENCV_MJPEG,
+        fourcc,
+        5.0,
+        size,
+        true,
+    )
+    .unwrap();
+    for (_, p) in &frames[..6] {
+        writer.write(&read_image(p).unwrap()).unwrap();
+    }
+    drop(writer);
+    let mut camera = Camera::new(CameraSource::parse(video.to_str().unwrap()).unwrap());
+    let mut read = 0;
+    while let Ok(Some(frame)) = camera.read() {
+        assert_eq!(frame.image.size().unwrap(), size);
+        read += 1;
+    }
+    assert_eq!(read, 6, "every frame of the video file");
+    assert!(camera.is_down(), "the end of the file waits to reopen");
+
+    // A GStreamer pipeline (the Makefile installs the base plugins).
+    let mut camera = Camera::new(
+        CameraSource::parse(
+            "gst:videotestsrc num-buffers=3 ! video/x-raw,width=320,height=240 ! videoconvert ! appsink",
+        )
+        .unwrap(),
+    );
+    let frame = camera.read().unwrap().expect("a GStreamer test frame");
+    assert_eq!(frame.image.cols(), 320);
+
+    // dir: live, only the images that appear after it starts; a corrupt one is skipped and counted.
+    let dir = tmp.join("frames");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(&frames[0].1, dir.join("1000.jpg")).unwrap();
+    let mut camera = Camera::new(CameraSource::Dir(dir.clone()));
+    camera.skip_existing();
+    assert!(camera.read().unwrap().is_none(), "older images are not taken live");
+    std::fs::write(dir.join("2000.jpg"), b"not a jpeg at all").unwrap();
+    std::fs::copy(&frames[1].1, dir.join("3000.jpg")).unwrap();
+    let frame = camera.read().unwrap().expect("the new image");
+    assert_eq!(frame.named_us, Some(3000));
+    assert_eq!(camera.bad_frames, 1);
+    // A source that does not exist fails, and is retried later rather than panicking.
+    let mut missing = Camera::new(CameraSource::parse("/nonexistent/video.mp4").unwrap());
+    assert!(missing.read().unwrap().is_none() && missing.is_down());
+}
+
+#[test]
+fn a_replay_with_frames_recognises_places_and_counts_a_corrupt_frame() {
+    let tmp = std::env::temp_dir().join(format!("hippo3d-replay-frames-{}", std::process::id()));
+    let frames = tmp.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    let all = list_frames(&dive().join("frames")).unwrap();
+    for (t, p) in &all {
+        std::fs::copy(p, frames.join(p.file_name().unwrap())).unwrap();
+        if *t == all[30].0 {
+            std::fs::write(frames.join(format!("{}.jpg", t + 500_000)), b"\xff\xd8 truncated").unwrap();
+        }
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_hippo3d"))
+        .arg("replay")
+        .arg(dive().join("dive.tlog"))
+        .arg("--frames")
+        .arg(&frames)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(s["frames"].as_u64(), Some(all.len() as u64 + 1), "{s}");
+    assert!(s["frames_processed"].as_u64().unwrap() > 40, "{s}");
+    assert!(s["views_recognised"].as_u64().unwrap() > 10, "second-lap views recognised: {s}");
+    assert!(s["loop_closures"].as_u64().unwrap() >= 1, "{s}");
+    assert!(s["frames_bad"].as_u64().unwrap() <= 1, "{s}");
+}
