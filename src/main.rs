@@ -59,6 +59,9 @@ enum Command {
         /// Also send ODOMETRY (331) (overrides companion.send_odometry).
         #[arg(long)]
         odometry: bool,
+        /// Write the dive log (MCAP, for Foxglove) here; SIGINT/SIGTERM finish it.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
         /// Stop by itself after this many seconds.
         #[arg(long)]
         duration: Option<f64>,
@@ -256,7 +259,7 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { link, params, camera, origin, dvl, autopilot, odometry, duration, json } => {
+        Command::Run { link, params, camera, origin, dvl, autopilot, odometry, mcap, duration, json } => {
             let mut params = load_params(params.as_deref())?;
             params.companion.send_odometry |= odometry;
             let (dvl_source, wl_dvl) = parse_dvl(&dvl)?;
@@ -271,6 +274,7 @@ fn main() -> Result<()> {
                 },
                 duration_s: duration,
                 camera: camera.as_deref().map(CameraSource::parse).transpose()?,
+                mcap,
             };
             if let Some(d) = duration.filter(|d| !(d.is_finite() && *d > 0.0)) {
                 bail!("--duration {d}: must be a positive number of seconds");

@@ -83,12 +83,16 @@ fn requested(vehicle: &serde_json::Value, id: u64) -> usize {
 
 #[test]
 fn tcp_session_with_a_water_linked_dvl_handshake_rates_origin_and_estimates() {
+    let frames = std::env::temp_dir().join(format!("hippo3d-live-frames-{}", std::process::id()));
+    std::fs::create_dir_all(&frames).unwrap();
+    let mcap = std::env::temp_dir().join(format!("hippo3d-live-{}.mcap", std::process::id()));
+    let camera = format!("dir:{}", frames.display());
     let s = session(
         "tcp",
         "tcpin:127.0.0.1:0",
         "tcpout",
-        &["--wl-dvl", "127.0.0.1:0"],
-        &["--origin", "47.1,-3.2,12", "--dvl", "WL"],
+        &["--wl-dvl", "127.0.0.1:0", "--frames-out", frames.to_str().unwrap()],
+        &["--origin", "47.1,-3.2,12", "--dvl", "WL", "--camera", &camera, "--mcap", mcap.to_str().unwrap()],
     );
     let (v, c) = (&s.vehicle, &s.companion);
     // Our identity: the vehicle's system id, component 197.
@@ -113,6 +117,14 @@ fn tcp_session_with_a_water_linked_dvl_handshake_rates_origin_and_estimates() {
     // The DVL was read directly (Water Linked JSON), its VISION_POSITION_DELTA copies on the link ignored.
     assert!(f(c, "dvl_reports") > 60.0, "{c}");
     assert!(f(&c["companion"], "steps") > 60.0, "{c}");
+    // The camera frames the vehicle wrote were looked at (a view every 0.75 m or 5 s).
+    assert!(f(c, "camera_frames") > 20.0 && f(c, "views") >= 5.0, "{c}");
+    // The dive log was finished on the way out and holds the session.
+    let log = Command::new(env!("CARGO_BIN_EXE_hippo3d")).arg("map").arg(&mcap).arg("--json").output().unwrap();
+    let log: serde_json::Value = serde_json::from_slice(&log.stdout).unwrap();
+    assert!(log["finished"].as_bool().unwrap(), "{log}");
+    assert!(log["topics"]["/hippo3d/pose"]["messages"].as_u64().unwrap() > 300, "{log}");
+    assert!(log["topics"]["/hippo3d/view"]["messages"].as_u64().unwrap() >= 5, "{log}");
     // No loop can close in 20 s without a camera, so the estimate is dead reckoning: it must stay as good as the
     // vehicle's own sum of the DVL deltas it sent (a little noise from the pressure depth and propagation).
     let (rms, dr) = (f(v, "rms_error_m"), f(v, "dead_reckoning_rms_m"));

@@ -12,9 +12,10 @@ use serde::Serialize;
 use tokio::io::AsyncBufReadExt;
 use tokio::sync::mpsc;
 
-use super::companion::{Companion, CompanionOptions, CompanionStats, Drained, Level};
+use super::companion::{Companion, CompanionOptions, CompanionStats, Level};
 use super::dvl::{parse_line, DvlReport};
 use crate::config::ProgramParams;
+use crate::dive_log::DiveLog;
 use crate::link::{Clock, Link, LinkAddr, LinkEvent};
 use crate::mavlink::frames::{encode_v2, FrameSplitter};
 use crate::vision::camera::{Camera, CameraSource};
@@ -34,6 +35,8 @@ pub struct RunOptions {
     pub duration_s: Option<f64>,
     /// The camera, when there is one.
     pub camera: Option<CameraSource>,
+    /// Write the dive log (MCAP) here.
+    pub mcap: Option<std::path::PathBuf>,
 }
 
 /// What a session did, printed at the end.
@@ -82,7 +85,8 @@ pub fn run(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
 }
 
 enum VisionMessage {
-    View(ViewObservation, usize),
+    /// A view, the templates so far, and the frame as JPEG when the dive log asked for it.
+    View(ViewObservation, usize, Vec<u8>),
     CameraDown(String),
     CameraUp(String),
 }
@@ -97,9 +101,11 @@ struct CameraCounters {
 
 /// The camera and vision threads: the camera thread reads frames and stamps them on arrival; the vision thread
 /// looks at the newest one when the gate lets it through. A frame arriving while vision is busy is dropped.
+#[allow(clippy::too_many_arguments)]
 fn spawn_vision(
     source: CameraSource,
     params: &VisionParams,
+    jpeg_every: Option<usize>,
     clock: Clock,
     distance_m: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -141,6 +147,7 @@ fn spawn_vision(
         }
     })?;
     std::thread::Builder::new().name("vision".into()).spawn(move || {
+        let mut processed = 0usize;
         while !stop.load(Ordering::Relaxed) {
             let Ok((t_us, image)) = frame_rx.recv_timeout(Duration::from_millis(100)) else { continue };
             let distance = f64::from_bits(distance_m.load(Ordering::Relaxed));
@@ -150,7 +157,13 @@ fn spawn_vision(
             match front.process(t_us, distance, &image) {
                 Ok(view) => {
                     let templates = front.templates();
-                    if tx.blocking_send(VisionMessage::View(view, templates)).is_err() {
+                    // The dive log keeps every Nth looked-at frame: encode only those.
+                    let mut jpeg = opencv::core::Vector::<u8>::new();
+                    if jpeg_every.is_some_and(|n| processed % n == 0) {
+                        let _ = opencv::imgcodecs::imencode(".jpg", &image, &mut jpeg, &opencv::core::Vector::new());
+                    }
+                    processed += 1;
+                    if tx.blocking_send(VisionMessage::View(view, templates, jpeg.as_slice().to_vec())).is_err() {
                         return;
                     }
                 }
@@ -188,10 +201,16 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     let stop_threads = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(CameraCounters::default());
     let mut vision_open = options.camera.is_some();
+    let mut log = match &options.mcap {
+        Some(path) => Some(DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?),
+        None => None,
+    };
     if let Some(source) = options.camera.clone() {
+        let jpeg_every = log.as_ref().map(|_| params.log.camera_every);
         spawn_vision(
             source,
             &params.vision,
+            jpeg_every,
             clock,
             distance_m.clone(),
             stop_threads.clone(),
@@ -216,6 +235,9 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                     for (header, message) in splitter.push(&bytes) {
                         companion.tick(t_us);
                         companion.on_mavlink(t_us, &header, &message);
+                        if let Some(log) = &mut log {
+                            log_or_warn(log.mavlink_in(t_us, &header, &message));
+                        }
                     }
                 }
                 Some((t_us, LinkEvent::Up(what))) => {
@@ -245,11 +267,14 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                 None => dvl_open = false,
             },
             message = vision_rx.recv(), if vision_open => match message {
-                Some(VisionMessage::View(view, templates)) => {
+                Some(VisionMessage::View(view, templates, jpeg)) => {
                     summary.views += 1;
                     summary.templates = templates;
                     summary.views_recognised += usize::from(!view.new);
                     companion.on_view(view.view_input());
+                    if let Some(log) = &mut log {
+                        log_or_warn(log.view(&jpeg, &view));
+                    }
                 }
                 Some(VisionMessage::CameraDown(name)) => {
                     companion.note(clock.now_us(), Level::Warning, format!("camera {name} lost: running on odometry, reopening"));
@@ -266,12 +291,15 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
             _ = &mut stop => break,
             _ = sleep_until(deadline) => break,
         }
-        flush(&mut companion, &link);
+        flush(&mut companion, &link, log.as_mut(), clock.now_us());
     }
     let t_us = clock.now_us();
     stop_threads.store(true, Ordering::Relaxed);
     companion.shutdown(t_us);
-    flush(&mut companion, &link);
+    flush(&mut companion, &link, log.as_mut(), t_us);
+    if let Some(log) = log.take() {
+        log.finish(t_us, companion.slam()).context("finishing the dive log")?;
+    }
     link.flush(Duration::from_millis(500)).await;
     summary.duration_s = (t_us - started) as f64 * 1e-6;
     summary.bad_frames = splitter.bad_frames;
@@ -296,15 +324,25 @@ async fn sleep_until(deadline: Option<tokio::time::Instant>) {
     }
 }
 
-/// Sends what the companion produced and logs its events.
-fn flush(companion: &mut Companion, link: &Link) {
-    let Drained { messages, events, .. } = companion.drain();
-    for (header, message) in &messages {
+/// Sends what the companion produced, and logs it.
+fn flush(companion: &mut Companion, link: &Link, log: Option<&mut DiveLog>, t_us: u64) {
+    let drained = companion.drain();
+    for (header, message) in &drained.messages {
         link.send(encode_v2(*header, message));
     }
-    for e in events {
-        if e.level == Level::Warning {
-            tracing::debug!(t_us = e.t_us, "{}", e.text);
+    if let Some(log) = log {
+        log_or_warn(log.companion(t_us, &drained, companion.slam()));
+    }
+}
+
+/// The dive log failing (a full disk) must not stop the vehicle's navigation: warn, once a second at most.
+fn log_or_warn(result: Result<(), crate::dive_log::LogError>) {
+    static LAST: std::sync::Mutex<Option<std::time::Instant>> = std::sync::Mutex::new(None);
+    if let Err(e) = result {
+        let mut last = LAST.lock().unwrap_or_else(|p| p.into_inner());
+        if last.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            *last = Some(std::time::Instant::now());
+            tracing::warn!("dive log: {e}");
         }
     }
 }

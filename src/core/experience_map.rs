@@ -29,8 +29,25 @@ pub struct Experience {
     pub view: Option<usize>,
     /// Data time at creation, µs.
     pub t_us: u64,
+    /// Odometry path length at creation, metres.
+    #[serde(default)]
+    pub path_m: f64,
     links_out: Vec<usize>,
     links_in: Vec<usize>,
+}
+
+/// How far a loop closure may move the estimate: `sigmas` × (`base_m` + `per_metre` × the odometry path travelled
+/// since the recognised experience was made), the drift dead reckoning can have built up between the two.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClosureGate {
+    /// Odometry path length now, metres.
+    pub path_m: f64,
+    /// σ floor, metres.
+    pub base_m: f64,
+    /// σ growth per metre of path, metres per metre.
+    pub per_metre: f64,
+    /// Allowed σ (0: no gate).
+    pub sigmas: f64,
 }
 
 /// A link between two experiences.
@@ -83,6 +100,9 @@ pub struct ExperienceMap {
     by_view: BTreeMap<usize, Vec<usize>>,
     current: usize,
     correcting: bool,
+    /// Odometry path length at the last update, metres.
+    #[serde(default)]
+    path_m: f64,
 }
 
 impl ExperienceMap {
@@ -105,6 +125,7 @@ impl ExperienceMap {
             by_view: BTreeMap::new(),
             current: 0,
             correcting: false,
+            path_m: 0.0,
         };
         map.push_experience(map_from_start, cell, view, t_us);
         map
@@ -172,8 +193,9 @@ impl ExperienceMap {
         view: Option<usize>,
         current_from_body: &Isometry3<f64>,
         t_us: u64,
-        max_closure_jump_m: f64,
+        gate: ClosureGate,
     ) -> MapChange {
+        self.path_m = gate.path_m;
         let body_yaw = yaw_of(&(self.experiences[self.current].map_from_experience * current_from_body).rotation);
         let cur = &self.experiences[self.current];
         let d_current = self.cell_distance(cell, cur.cell);
@@ -187,7 +209,7 @@ impl ExperienceMap {
             .into_iter()
             .flatten()
             .map(|&id| (id, self.cell_distance(cell, self.experiences[id].cell)))
-            .filter(|&(id, _)| self.closure_plausible(id, cell, current_from_body, body_yaw, max_closure_jump_m))
+            .filter(|&(id, _)| self.closure_plausible(id, cell, current_from_body, body_yaw, &gate))
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         match best {
             Some((id, d)) if d <= self.params.match_threshold_cells => {
@@ -218,14 +240,14 @@ impl ExperienceMap {
     }
 
     /// Whether re-using experience `id` is plausible: an experience already linked to the current one always is;
-    /// a new loop closure is when the estimate would move by at most `max_jump_m`.
+    /// a new loop closure is when the estimate would move by no more than the gate allows.
     fn closure_plausible(
         &self,
         id: usize,
         cell: CellCoord,
         current_from_body: &Isometry3<f64>,
         body_yaw: f64,
-        max_jump_m: f64,
+        gate: &ClosureGate,
     ) -> bool {
         let cur = &self.experiences[self.current];
         let linked = id == self.current
@@ -236,7 +258,11 @@ impl ExperienceMap {
         let before = (cur.map_from_experience * current_from_body).translation.vector;
         let after =
             (self.experiences[id].map_from_experience * self.body_in_experience(id, cell, body_yaw)).translation.vector;
-        (after - before).norm() <= max_jump_m
+        if gate.sigmas <= 0.0 {
+            return true;
+        }
+        let path = (gate.path_m - self.experiences[id].path_m).max(0.0);
+        (after - before).norm() <= gate.sigmas * (gate.base_m + gate.per_metre * path)
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.
@@ -325,6 +351,7 @@ impl ExperienceMap {
             cell,
             view,
             t_us,
+            path_m: self.path_m,
             links_out: Vec::new(),
             links_in: Vec::new(),
         });

@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::experience_map::{level_pose, yaw_of, ExperienceMap, MapChange};
+use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange};
 use super::params::{Params, ParamsError};
 use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
 use super::view_cells::{TemplateId, ViewActivation, ViewCells};
@@ -149,6 +149,9 @@ struct OdometryState {
     /// Distance travelled and time since the last loop closure (or the start), metres and µs.
     distance_since_closure_m: f64,
     closure_t_us: u64,
+    /// Odometry path length since the start, metres.
+    #[serde(default)]
+    path_m: f64,
 }
 
 /// The Hippo 3D SLAM: pose cells, view cells and the experience map.
@@ -314,13 +317,19 @@ impl Hippo3d {
             odom_at_experience: prev.odom_at_experience,
             distance_since_closure_m: prev.distance_since_closure_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
             closure_t_us: prev.closure_t_us,
+            path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
         };
-        let gate = self.params.uncertainty.max_closure_sigmas;
-        let max_jump_m = if gate > 0.0 { gate * self.position_sigma(&state, input.t_us) } else { f64::INFINITY };
+        let u = &self.params.uncertainty;
+        let gate = ClosureGate {
+            path_m: state.path_m,
+            base_m: u.base_m,
+            per_metre: u.per_metre,
+            sigmas: u.max_closure_sigmas,
+        };
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
-        match map.update(centre, self.active_view, &current_from_body, input.t_us, max_jump_m) {
+        match map.update(centre, self.active_view, &current_from_body, input.t_us, gate) {
             MapChange::None => {}
             MapChange::Created { id, link } => {
                 state.odom_at_experience = odom_now;
@@ -386,6 +395,7 @@ impl Hippo3d {
             odom_at_experience: odom_now,
             distance_since_closure_m: 0.0,
             closure_t_us: input.t_us,
+            path_m: 0.0,
         };
         let output = self.publish(
             &state,

@@ -188,9 +188,10 @@ pub struct UncertaintyParams {
     pub per_second: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
-    /// A loop closure that would move the estimate by more than this many position σ is refused as a false
-    /// recognition (pose cells wrap, so a wrong view match can look like a place one wrap away); 0 turns the
-    /// gate off.
+    /// A loop closure that would move the estimate by more than this many σ is refused as a false recognition
+    /// (pose cells wrap, so a wrong view match can look like a place one wrap away). The σ here is the drift dead
+    /// reckoning can have built up since the recognised experience was made: `base_m` + `per_metre` × the path
+    /// travelled since; 0 turns the gate off.
     pub max_closure_sigmas: f64,
     /// One-sigma yaw uncertainty floor, radians.
     pub yaw_base_rad: f64,
