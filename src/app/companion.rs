@@ -658,7 +658,7 @@ impl Companion {
         let Some(a) = self.autopilot.as_mut().filter(|a| (a.system_id, a.component_id) == from) else {
             return;
         };
-        let rebooted = a.last_boot_ms.is_some_and(|prev| time_boot_ms + 1000 < prev);
+        let rebooted = a.last_boot_ms.is_some_and(|prev| time_boot_ms.saturating_add(1000) < prev);
         a.last_boot_ms = Some(time_boot_ms);
         if rebooted {
             self.stats.autopilot_reboots += 1;
