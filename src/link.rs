@@ -212,10 +212,22 @@ impl Link {
     }
 }
 
-/// Hands an event on; a full queue drops it (the reader must never stall the transport).
+/// Events dropped on a full receive queue (the main loop fell behind), over all links of the process.
+static RECEIVE_DROPS: AtomicUsize = AtomicUsize::new(0);
+
+/// Received events dropped because the main loop fell behind (a full queue).
+pub fn receive_drops() -> usize {
+    RECEIVE_DROPS.load(Ordering::Relaxed)
+}
+
+/// Hands an event on; a full queue drops it, counted (the reader must never stall the transport).
 fn deliver(events: &mpsc::Sender<(u64, LinkEvent)>, clock: &Clock, event: LinkEvent) -> bool {
     match events.try_send((clock.now_us(), event)) {
-        Ok(()) | Err(mpsc::error::TrySendError::Full(_)) => true,
+        Ok(()) => true,
+        Err(mpsc::error::TrySendError::Full(_)) => {
+            RECEIVE_DROPS.fetch_add(1, Ordering::Relaxed);
+            true
+        }
         Err(mpsc::error::TrySendError::Closed(_)) => false,
     }
 }

@@ -302,10 +302,13 @@ fn main() -> Result<()> {
         }
         Command::Replay { tlog, params, trajectory, dead_reckoning, frames, realtime, send, mcap, autopilot, json } => {
             let params = load_params(params.as_deref())?;
+            // SIGINT/SIGTERM end the replay as at the end of the log, so the dive log is finished.
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             let options = ReplayOptions {
                 realtime,
                 frames,
                 companion: CompanionOptions { autopilot: parse_autopilot(&autopilot)?, ..Default::default() },
+                stop: Some(stop.clone()),
             };
             let mut outputs = ReplayOutputs::default();
             if let Some(path) = &mcap {
@@ -317,6 +320,10 @@ fn main() -> Result<()> {
                 .enable_all()
                 .build()
                 .context("starting the async runtime")?;
+            runtime.spawn(async move {
+                wait_for_shutdown().await;
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            });
             if let Some(addr) = send {
                 let addr = LinkAddr::parse(&addr)?;
                 let link =
@@ -570,6 +577,19 @@ fn main() -> Result<()> {
         Command::Bench { bench: Bench::CaseStudyOne { seeds, wrong_template_rate, params, json, plot } } => {
             bench_case_study_one(&seeds, wrong_template_rate, &params, json, plot)
         }
+    }
+}
+
+async fn wait_for_shutdown() {
+    use tokio::signal::unix::{signal, SignalKind};
+    match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
+        (Ok(mut int), Ok(mut term)) => {
+            tokio::select! {
+                _ = int.recv() => {},
+                _ = term.recv() => {},
+            }
+        }
+        _ => std::future::pending().await,
     }
 }
 

@@ -121,3 +121,26 @@ fn a_log_whose_writer_was_killed_is_readable_up_to_its_last_chunk() {
     assert!(attitude > 100, "{m}");
     assert!(m["duration_s"].as_f64().unwrap() > 2.0, "{m}");
 }
+
+#[test]
+fn sigterm_ends_a_replay_with_its_log_finished() {
+    let mcap = dive().join("terminated.mcap");
+    let child = Command::new(env!("CARGO_BIN_EXE_hippo3d"))
+        .arg("replay")
+        .arg(dive().join("dive.tlog"))
+        .args(["--realtime", "--json", "--mcap"])
+        .arg(&mcap)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "a clean exit after SIGTERM");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["interrupted"], true, "{summary}");
+    let run = Command::new(env!("CARGO_BIN_EXE_hippo3d")).arg("map").arg(&mcap).arg("--json").output().unwrap();
+    let m: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert!(m["finished"].as_bool().unwrap(), "the summary was written: {m}");
+}

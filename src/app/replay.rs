@@ -62,6 +62,8 @@ pub struct ReplaySummary {
     pub resets: usize,
     /// Log time covered, seconds.
     pub duration_s: f64,
+    /// Stopped early by SIGINT/SIGTERM.
+    pub interrupted: bool,
     /// Log time / wall time.
     pub real_time_factor: f64,
 }
@@ -121,6 +123,8 @@ pub struct ReplayOptions {
     pub frames: Option<std::path::PathBuf>,
     /// Companion options (the replay is made passive: no commands).
     pub companion: CompanionOptions,
+    /// Set (by a signal handler) to stop early: the replay ends as at the end of the log, sinks finished.
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// Replays `tlog` through the companion; `sink` sees every output as it is made.
@@ -161,6 +165,10 @@ pub fn replay(
     let mut next_frame = 0;
     let mut vision_s = 0.0;
     for (i, record) in records.iter().enumerate() {
+        if options.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            summary.interrupted = true;
+            break;
+        }
         let t_us = record.unix_us;
         // A stamp far off the log's time line (a corrupted stamp that still looks like a date) is believed only if
         // the next record agrees with it; otherwise the record is skipped and counted.

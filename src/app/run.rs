@@ -50,6 +50,8 @@ pub struct RunSummary {
     pub bad_frames: usize,
     /// Frames dropped on a full send queue.
     pub send_drops: usize,
+    /// Received chunks dropped because the main loop fell behind.
+    pub receive_drops: usize,
     /// Link connections that went down.
     pub link_downs: usize,
     /// DVL reports read directly, and lines that were not reports.
@@ -304,6 +306,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     summary.duration_s = (t_us - started) as f64 * 1e-6;
     summary.bad_frames = splitter.bad_frames;
     summary.send_drops = link.dropped();
+    summary.receive_drops = crate::link::receive_drops();
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
     summary.companion = companion.stats.clone();
