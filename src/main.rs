@@ -7,19 +7,15 @@ use clap::{Parser, Subcommand};
 
 use hippo3d::app::case_study_one::{self, Config};
 use hippo3d::app::companion::{AutopilotChoice, CompanionOptions, DvlSource, GeoOrigin};
-use hippo3d::app::companion::{Companion, Drained};
-use hippo3d::app::replay::{self, ReplayOptions, ReplaySink};
+use hippo3d::app::replay::{self, ReplayOptions, ReplayOutputs};
 use hippo3d::app::run::{self, RunOptions};
 use hippo3d::app::{eval, map_summary, vision_tools};
 use hippo3d::config::{load_toml, ProgramParams};
 use hippo3d::dive_log::DiveLog;
 use hippo3d::link::{Clock, Link, LinkAddr};
-use hippo3d::mavlink::frames::encode_v2;
 use hippo3d::vision::camera::CameraSource;
-use hippo3d::vision::frontend::ViewObservation;
 use hippo3d::vision::vocabulary::TrainOptions;
 use hippo3d::vision::Detector;
-use mavlink::dialects::ardupilotmega::MavMessage;
 
 #[derive(Parser)]
 #[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
@@ -310,26 +306,29 @@ fn main() -> Result<()> {
                 companion: CompanionOptions { autopilot: parse_autopilot(&autopilot)?, ..Default::default() },
                 stop: Some(stop.clone()),
             };
-            let mut outputs = ReplayOutputs::default();
-            if let Some(path) = &mcap {
-                let log = DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?;
-                outputs.log = Some(log);
-            }
+            let log = match &mcap {
+                Some(path) => {
+                    Some(DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?)
+                }
+                None => None,
+            };
             let runtime = tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(1)
                 .enable_all()
                 .build()
                 .context("starting the async runtime")?;
             runtime.spawn(async move {
-                wait_for_shutdown().await;
+                run::shutdown_signal().await;
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);
             });
-            if let Some(addr) = send {
-                let addr = LinkAddr::parse(&addr)?;
-                let link =
-                    runtime.block_on(Link::open(&addr, Clock::new())).with_context(|| format!("opening {addr}"))?;
-                outputs.send = Some(link);
-            }
+            let link = match send {
+                Some(addr) => {
+                    let addr = LinkAddr::parse(&addr)?;
+                    Some(runtime.block_on(Link::open(&addr, Clock::new())).with_context(|| format!("opening {addr}"))?)
+                }
+                None => None,
+            };
+            let mut outputs = ReplayOutputs::new(link, log, None);
             let (summary, output) = replay::replay(&tlog, &params, &options, &mut outputs)?;
             if let Some(link) = &outputs.send {
                 runtime.block_on(link.flush(std::time::Duration::from_secs(2)));
@@ -580,19 +579,6 @@ fn main() -> Result<()> {
     }
 }
 
-async fn wait_for_shutdown() {
-    use tokio::signal::unix::{signal, SignalKind};
-    match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
-        (Ok(mut int), Ok(mut term)) => {
-            tokio::select! {
-                _ = int.recv() => {},
-                _ = term.recv() => {},
-            }
-        }
-        _ => std::future::pending().await,
-    }
-}
-
 fn load_params(path: Option<&std::path::Path>) -> Result<ProgramParams> {
     match path {
         Some(p) => ProgramParams::load(p),
@@ -626,48 +612,6 @@ fn parse_dvl(text: &str) -> Result<(DvlSource, Option<String>)> {
             Ok((DvlSource::Direct, Some(addr.to_string())))
         }
         _ => bail!("--dvl {text}: expected `mavlink` or `wl:HOST:PORT` (Water Linked TCP JSON, port 16171)"),
-    }
-}
-
-/// Where a replay's outputs go: the estimates to a link (`--send`), everything to the dive log (`--mcap`).
-#[derive(Default)]
-struct ReplayOutputs {
-    send: Option<Link>,
-    log: Option<DiveLog>,
-}
-
-impl ReplaySink for ReplayOutputs {
-    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()> {
-        if let Some(link) = &self.send {
-            for (header, message) in &drained.messages {
-                link.send_blocking(encode_v2(*header, message));
-            }
-        }
-        if let Some(log) = &mut self.log {
-            log.companion(t_us, drained, companion.slam())?;
-        }
-        Ok(())
-    }
-
-    fn mavlink_in(&mut self, t_us: u64, header: &mavlink::MavHeader, message: &MavMessage) -> Result<()> {
-        if let Some(log) = &mut self.log {
-            log.mavlink_in(t_us, header, message)?;
-        }
-        Ok(())
-    }
-
-    fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<()> {
-        if let Some(log) = &mut self.log {
-            log.view(jpeg, view)?;
-        }
-        Ok(())
-    }
-
-    fn finish(&mut self, t_us: u64, companion: &Companion) -> Result<()> {
-        if let Some(log) = self.log.take() {
-            log.finish(t_us, companion.slam())?;
-        }
-        Ok(())
     }
 }
 

@@ -10,12 +10,10 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use super::companion::{Companion, Drained};
 use super::eval::{self, Errors};
-use super::replay::{self, ReplayOptions, ReplaySink, ReplaySummary};
+use super::replay::{self, ReplayOptions, ReplayOutputs, ReplaySummary};
 use crate::config::ProgramParams;
 use crate::dive_log::DiveLog;
-use crate::vision::frontend::ViewObservation;
 
 /// What the demo measured.
 #[derive(Debug, Clone, Serialize)]
@@ -65,50 +63,6 @@ pub fn ensure_dive(scenario: &Path, dir: &Path) -> Result<bool> {
     Ok(true)
 }
 
-/// Drives the progress bar and the dive log.
-struct DemoSink {
-    log: Option<DiveLog>,
-    bar: ProgressBar,
-    t0: Option<u64>,
-}
-
-impl ReplaySink for DemoSink {
-    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()> {
-        let t0 = *self.t0.get_or_insert(t_us);
-        self.bar.set_position((t_us - t0) / 1_000_000);
-        if let Some(log) = &mut self.log {
-            log.companion(t_us, drained, companion.slam())?;
-        }
-        Ok(())
-    }
-
-    fn mavlink_in(
-        &mut self,
-        t_us: u64,
-        header: &mavlink::MavHeader,
-        message: &mavlink::dialects::ardupilotmega::MavMessage,
-    ) -> Result<()> {
-        if let Some(log) = &mut self.log {
-            log.mavlink_in(t_us, header, message)?;
-        }
-        Ok(())
-    }
-
-    fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<()> {
-        if let Some(log) = &mut self.log {
-            log.view(jpeg, view)?;
-        }
-        Ok(())
-    }
-
-    fn finish(&mut self, t_us: u64, companion: &Companion) -> Result<()> {
-        if let Some(log) = self.log.take() {
-            log.finish(t_us, companion.slam())?;
-        }
-        Ok(())
-    }
-}
-
 /// Runs the demo: dive (generated or reused) → replay with vision → MCAP, trajectories, plot, errors.
 pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoResult> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -124,10 +78,9 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     );
     let mcap = out.join("dive.mcap");
     let log = DiveLog::create(&mcap, &params.log).with_context(|| format!("creating {}", mcap.display()))?;
-    let mut sink = DemoSink { log: Some(log), bar, t0: None };
+    let mut sink = ReplayOutputs::new(None, Some(log), Some(bar));
     let options = ReplayOptions { frames: Some(dive.join("frames")), ..Default::default() };
     let (summary, output) = replay::replay(&dive.join("dive.tlog"), params, &options, &mut sink)?;
-    sink.bar.finish_and_clear();
     let est_path = out.join("hippo3d.tum");
     let dr_path = out.join("dead_reckoning.tum");
     replay::write_tum(&est_path, &output.published)?;

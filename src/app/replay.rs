@@ -114,6 +114,71 @@ impl ReplaySink for () {
     }
 }
 
+/// Where a replay's outputs go: the estimates to a link (`--send`), everything to the dive log (`--mcap`), the
+/// log time to a progress bar.
+pub struct ReplayOutputs {
+    /// Send every frame the companion produces here.
+    pub send: Option<crate::link::Link>,
+    /// The dive log.
+    pub log: Option<crate::dive_log::DiveLog>,
+    /// Advanced to the seconds of log replayed.
+    pub progress: Option<indicatif::ProgressBar>,
+    first_us: Option<u64>,
+}
+
+impl ReplayOutputs {
+    /// Outputs to any of a link, a dive log and a progress bar.
+    pub fn new(
+        send: Option<crate::link::Link>,
+        log: Option<crate::dive_log::DiveLog>,
+        progress: Option<indicatif::ProgressBar>,
+    ) -> Self {
+        Self { send, log, progress, first_us: None }
+    }
+}
+
+impl ReplaySink for ReplayOutputs {
+    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()> {
+        let t0 = *self.first_us.get_or_insert(t_us);
+        if let Some(bar) = &self.progress {
+            bar.set_position((t_us - t0) / 1_000_000);
+        }
+        if let Some(link) = &self.send {
+            for (header, message) in &drained.messages {
+                link.send_blocking(crate::mavlink::frames::encode_v2(*header, message));
+            }
+        }
+        if let Some(log) = &mut self.log {
+            log.companion(t_us, drained, companion.slam())?;
+        }
+        Ok(())
+    }
+
+    fn mavlink_in(&mut self, t_us: u64, header: &mavlink::MavHeader, message: &MavMessage) -> Result<()> {
+        if let Some(log) = &mut self.log {
+            log.mavlink_in(t_us, header, message)?;
+        }
+        Ok(())
+    }
+
+    fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<()> {
+        if let Some(log) = &mut self.log {
+            log.view(jpeg, view)?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, t_us: u64, companion: &Companion) -> Result<()> {
+        if let Some(bar) = &self.progress {
+            bar.finish_and_clear();
+        }
+        if let Some(log) = self.log.take() {
+            log.finish(t_us, companion.slam())?;
+        }
+        Ok(())
+    }
+}
+
 /// How to replay.
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {

@@ -244,11 +244,11 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                 }
                 Some((t_us, LinkEvent::Up(what))) => {
                     splitter.clear();
-                    companion_event(&mut companion, t_us, format!("link up: {what}"));
+                    companion.note(t_us, Level::Info, format!("link up: {what}"));
                 }
                 Some((t_us, LinkEvent::Down(why))) => {
                     summary.link_downs += 1;
-                    companion_event(&mut companion, t_us, format!("link down: {why} (reconnecting)"));
+                    companion.note(t_us, Level::Info, format!("link down: {why} (reconnecting)"));
                 }
                 None => anyhow::bail!("the link task ended"),
             },
@@ -316,10 +316,6 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     Ok(summary)
 }
 
-fn companion_event(companion: &mut Companion, t_us: u64, text: String) {
-    companion.note(t_us, Level::Info, text);
-}
-
 async fn sleep_until(deadline: Option<tokio::time::Instant>) {
     match deadline {
         Some(d) => tokio::time::sleep_until(d).await,
@@ -350,7 +346,8 @@ fn log_or_warn(result: Result<(), crate::dive_log::LogError>) {
     }
 }
 
-async fn shutdown_signal() {
+/// Resolves on SIGINT or SIGTERM (Ctrl-C elsewhere).
+pub async fn shutdown_signal() {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};
