@@ -77,29 +77,13 @@ impl Default for LogParams {
 impl LogParams {
     /// Checks every value against its range.
     pub fn validate(&self) -> Result<(), crate::core::ParamsError> {
-        for (key, v) in [
-            ("log.trajectory_period_s", self.trajectory_period_s),
-            ("log.trajectory_spacing_s", self.trajectory_spacing_s),
-            ("log.map_period_s", self.map_period_s),
-            ("log.pose_cells_period_s", self.pose_cells_period_s),
-            ("log.flush_period_s", self.flush_period_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(crate::core::ParamsError::OutOfRange {
-                    key,
-                    value: v.to_string(),
-                    reason: "must be a finite number > 0",
-                });
-            }
-        }
-        if self.camera_every == 0 {
-            return Err(crate::core::ParamsError::OutOfRange {
-                key: "log.camera_every",
-                value: "0".into(),
-                reason: "must be at least 1",
-            });
-        }
-        Ok(())
+        use crate::core::params::{check, positive};
+        positive("log.trajectory_period_s", self.trajectory_period_s)?;
+        positive("log.trajectory_spacing_s", self.trajectory_spacing_s)?;
+        positive("log.map_period_s", self.map_period_s)?;
+        positive("log.pose_cells_period_s", self.pose_cells_period_s)?;
+        positive("log.flush_period_s", self.flush_period_s)?;
+        check("log.camera_every", self.camera_every as f64, self.camera_every >= 1, "must be at least 1")
     }
 }
 

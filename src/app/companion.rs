@@ -99,62 +99,29 @@ impl Default for CompanionParams {
 impl CompanionParams {
     /// Checks every value against its range.
     pub fn validate(&self) -> Result<(), ParamsError> {
-        let positive = [
-            ("companion.output_rate_hz", self.output_rate_hz),
-            ("companion.px4_min_output_rate_hz", self.px4_min_output_rate_hz),
-            ("companion.heartbeat_period_s", self.heartbeat_period_s),
-            ("companion.autopilot_timeout_s", self.autopilot_timeout_s),
-            ("companion.interval_reassert_s", self.interval_reassert_s),
-            ("companion.command_timeout_s", self.command_timeout_s),
-            ("companion.attitude_rate_hz", self.attitude_rate_hz),
-            ("companion.pressure_rate_hz", self.pressure_rate_hz),
-            ("companion.distance_sensor_rate_hz", self.distance_sensor_rate_hz),
-            ("companion.max_propagation_s", self.max_propagation_s),
-            ("companion.max_position_sigma_m", self.max_position_sigma_m),
-            ("companion.reset_jump_m", self.reset_jump_m),
-            ("companion.reset_min_interval_s", self.reset_min_interval_s),
-        ];
-        for (key, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ParamsError::OutOfRange {
-                    key,
-                    value: v.to_string(),
-                    reason: "must be a finite number > 0",
-                });
-            }
-        }
-        for (key, v) in [
-            ("companion.propagation_sigma_mps", self.propagation_sigma_mps),
-            ("companion.reset_jump_sigmas", self.reset_jump_sigmas),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(ParamsError::OutOfRange {
-                    key,
-                    value: v.to_string(),
-                    reason: "must be a finite number ≥ 0",
-                });
-            }
-        }
-        for (key, v) in [
+        use crate::core::params::{check, non_negative, positive};
+        for (key, hz) in [
             ("companion.output_rate_hz", self.output_rate_hz),
             ("companion.px4_min_output_rate_hz", self.px4_min_output_rate_hz),
         ] {
-            if v > 50.0 {
-                return Err(ParamsError::OutOfRange {
-                    key,
-                    value: v.to_string(),
-                    reason: "must be ≤ 50 Hz (estimates must be at least 20 ms apart)",
-                });
-            }
+            positive(key, hz)?;
+            check(key, hz, hz <= 50.0, "must be ≤ 50 Hz (estimates must be at least 20 ms apart)")?;
         }
-        if self.command_attempts == 0 {
-            return Err(ParamsError::OutOfRange {
-                key: "companion.command_attempts",
-                value: "0".into(),
-                reason: "must be at least 1",
-            });
-        }
-        Ok(())
+        positive("companion.heartbeat_period_s", self.heartbeat_period_s)?;
+        positive("companion.autopilot_timeout_s", self.autopilot_timeout_s)?;
+        positive("companion.interval_reassert_s", self.interval_reassert_s)?;
+        positive("companion.command_timeout_s", self.command_timeout_s)?;
+        positive("companion.attitude_rate_hz", self.attitude_rate_hz)?;
+        positive("companion.pressure_rate_hz", self.pressure_rate_hz)?;
+        positive("companion.distance_sensor_rate_hz", self.distance_sensor_rate_hz)?;
+        positive("companion.max_propagation_s", self.max_propagation_s)?;
+        positive("companion.max_position_sigma_m", self.max_position_sigma_m)?;
+        positive("companion.reset_jump_m", self.reset_jump_m)?;
+        positive("companion.reset_min_interval_s", self.reset_min_interval_s)?;
+        non_negative("companion.propagation_sigma_mps", self.propagation_sigma_mps)?;
+        non_negative("companion.reset_jump_sigmas", self.reset_jump_sigmas)?;
+        let attempts = self.command_attempts;
+        check("companion.command_attempts", attempts as f64, attempts >= 1, "must be at least 1")
     }
 }
 
@@ -588,6 +555,11 @@ impl Companion {
 
     /// Logs the first rejection of each reason and then every power of ten.
     fn log_rejections(&mut self, t_us: u64) {
+        // Called after every input: look closer only when a rejection was added.
+        let total: usize = self.fuser.rejected.values().sum();
+        if total == self.rejections_logged.values().sum::<usize>() {
+            return;
+        }
         let fresh: Vec<(&'static str, usize)> = self
             .fuser
             .rejected

@@ -47,31 +47,15 @@ impl Default for InputParams {
 impl InputParams {
     /// Checks every value against its range.
     pub fn validate(&self) -> Result<(), crate::core::ParamsError> {
-        for (key, v) in [
-            ("inputs.surface_pressure_hpa", self.surface_pressure_hpa),
-            ("inputs.water_density_kgpm3", self.water_density_kgpm3),
-            ("inputs.max_attitude_age_s", self.max_attitude_age_s),
-            ("inputs.max_depth_age_s", self.max_depth_age_s),
-            ("inputs.max_speed_mps", self.max_speed_mps),
-            ("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(crate::core::ParamsError::OutOfRange {
-                    key,
-                    value: v.to_string(),
-                    reason: "must be a finite number > 0",
-                });
-            }
-        }
+        use crate::core::params::{check, positive};
+        positive("inputs.surface_pressure_hpa", self.surface_pressure_hpa)?;
+        positive("inputs.water_density_kgpm3", self.water_density_kgpm3)?;
+        positive("inputs.max_attitude_age_s", self.max_attitude_age_s)?;
+        positive("inputs.max_depth_age_s", self.max_depth_age_s)?;
+        positive("inputs.max_speed_mps", self.max_speed_mps)?;
+        positive("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s)?;
         let c = self.min_dvl_confidence;
-        if !(0.0..=100.0).contains(&c) {
-            return Err(crate::core::ParamsError::OutOfRange {
-                key: "inputs.min_dvl_confidence",
-                value: c.to_string(),
-                reason: "must be in [0, 100] percent",
-            });
-        }
-        Ok(())
+        check("inputs.min_dvl_confidence", c, (0.0..=100.0).contains(&c), "must be in [0, 100] percent")
     }
 }
 

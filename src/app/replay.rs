@@ -217,7 +217,7 @@ pub fn replay(
             output.events.extend(drained.events);
             Ok(())
         };
-    let records: Vec<_> = reader.by_ref().collect();
+    let mut records = reader.by_ref().peekable();
     let frames = match &options.frames {
         Some(dir) => list_frames(dir).with_context(|| format!("camera frames in {}", dir.display()))?,
         None => Vec::new(),
@@ -229,7 +229,7 @@ pub fn replay(
     summary.frames = frames.len();
     let mut next_frame = 0;
     let mut vision_s = 0.0;
-    for (i, record) in records.iter().enumerate() {
+    while let Some(record) = records.next() {
         if options.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
             summary.interrupted = true;
             break;
@@ -239,7 +239,7 @@ pub fn replay(
         // the next record agrees with it; otherwise the record is skipped and counted.
         if let Some(prev) = last {
             let plausible = |t: u64, from: u64| t + MAX_BACKWARD_US >= from && t <= from + MAX_FORWARD_US;
-            if !plausible(t_us, prev) && !records.get(i + 1).is_some_and(|next| plausible(next.unix_us, t_us)) {
+            if !plausible(t_us, prev) && !records.peek().is_some_and(|next| plausible(next.unix_us, t_us)) {
                 summary.bad_stamps += 1;
                 continue;
             }

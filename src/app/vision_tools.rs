@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::vision::camera::list_frames;
@@ -79,21 +79,14 @@ struct TruthPose {
 }
 
 fn load_truth(path: &Path) -> Result<Vec<TruthPose>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut poses = Vec::new();
-    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#')) {
-        let v: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>().ok().unwrap_or_default();
-        if v.len() != 8 || !v.iter().all(|x| x.is_finite()) {
-            bail!("{}:{}: expected `t x y z qx qy qz qw`", path.display(), i + 1);
-        }
-        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
-        poses.push(TruthPose {
-            t_us: (v[0] * 1e6).round() as u64,
-            position: Vector3::new(v[1], v[2], v[3]),
-            yaw: q.euler_angles().2,
-        });
-    }
-    Ok(poses)
+    Ok(super::eval::read_tum(path)?
+        .into_iter()
+        .map(|(t_s, pose)| TruthPose {
+            t_us: (t_s * 1e6).round() as u64,
+            position: pose.translation.vector,
+            yaw: pose.rotation.euler_angles().2,
+        })
+        .collect())
 }
 
 fn truth_at(truth: &[TruthPose], t_us: u64) -> TruthPose {
@@ -101,9 +94,15 @@ fn truth_at(truth: &[TruthPose], t_us: u64) -> TruthPose {
     truth[i]
 }
 
-fn same_place(a: &TruthPose, b: &TruthPose, metres: f64, degrees: f64) -> bool {
+/// How far apart two poses are: metres, and degrees of heading (wrapped to ±180°).
+fn offset(a: &TruthPose, b: &TruthPose) -> (f64, f64) {
     let dyaw = (a.yaw - b.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    (a.position - b.position).norm() <= metres && dyaw.abs() <= degrees.to_radians()
+    ((a.position - b.position).norm(), dyaw.to_degrees())
+}
+
+fn same_place(a: &TruthPose, b: &TruthPose, metres: f64, degrees: f64) -> bool {
+    let (d, dyaw) = offset(a, b);
+    d <= metres && dyaw.abs() <= degrees
 }
 
 /// Place recognition at one threshold.

@@ -323,7 +323,8 @@ impl Params {
     }
 }
 
-fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), ParamsError> {
+/// `value` must be finite and `ok`; otherwise an error naming `key` with `reason`.
+pub fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), ParamsError> {
     if ok && value.is_finite() {
         Ok(())
     } else {
@@ -331,10 +332,12 @@ fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Resul
     }
 }
 
-fn positive(key: &'static str, value: f64) -> Result<(), ParamsError> {
+/// `value` must be a finite number > 0.
+pub fn positive(key: &'static str, value: f64) -> Result<(), ParamsError> {
     check(key, value, value > 0.0, "must be a finite number > 0")
 }
 
-fn non_negative(key: &'static str, value: f64) -> Result<(), ParamsError> {
+/// `value` must be a finite number ≥ 0.
+pub fn non_negative(key: &'static str, value: f64) -> Result<(), ParamsError> {
     check(key, value, value >= 0.0, "must be a finite number ≥ 0")
 }

@@ -152,39 +152,24 @@ impl Default for VisionParams {
 impl VisionParams {
     /// Checks every value against its range.
     pub fn validate(&self) -> Result<(), ParamsError> {
-        let bad = |key, value: String, reason| Err(ParamsError::OutOfRange { key, value, reason });
-        if self.max_features == 0 {
-            return bad("vision.max_features", "0".into(), "must be at least 1");
-        }
-        if !(self.clahe_clip_limit.is_finite() && self.clahe_clip_limit > 0.0) {
-            return bad("vision.clahe_clip_limit", self.clahe_clip_limit.to_string(), "must be > 0");
-        }
-        if self.clahe_tiles == 0 {
-            return bad("vision.clahe_tiles", "0".into(), "must be at least 1");
-        }
+        use crate::core::params::{check, non_negative, positive};
+        let at_least_one = |key, n: usize| check(key, n as f64, n >= 1, "must be at least 1");
+        at_least_one("vision.max_features", self.max_features as usize)?;
+        at_least_one("vision.clahe_tiles", self.clahe_tiles as usize)?;
+        at_least_one("vision.candidates", self.candidates)?;
+        let k = self.verify_keypoints;
+        check("vision.verify_keypoints", k as f64, k >= 3, "must be at least 3 (a similarity needs 2 points)")?;
+        positive("vision.clahe_clip_limit", self.clahe_clip_limit)?;
+        positive("vision.ransac_px", self.ransac_px)?;
         for (key, v) in [
             ("vision.match_threshold", self.match_threshold),
             ("vision.candidate_threshold", self.candidate_threshold),
             ("vision.ratio_test", self.ratio_test),
         ] {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(key, v.to_string(), "must be in [0, 1]");
-            }
+            check(key, v, (0.0..=1.0).contains(&v), "must be in [0, 1]")?;
         }
-        if !(self.ransac_px.is_finite() && self.ransac_px > 0.0) {
-            return bad("vision.ransac_px", self.ransac_px.to_string(), "must be > 0");
-        }
-        if self.candidates == 0 || self.verify_keypoints < 3 {
-            return bad("vision.candidates", self.candidates.to_string(), "candidates ≥ 1 and verify_keypoints ≥ 3");
-        }
-        for (key, v) in
-            [("vision.gate_distance_m", self.gate_distance_m), ("vision.gate_interval_s", self.gate_interval_s)]
-        {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(key, v.to_string(), "must be a finite number ≥ 0");
-            }
-        }
-        Ok(())
+        non_negative("vision.gate_distance_m", self.gate_distance_m)?;
+        non_negative("vision.gate_interval_s", self.gate_interval_s)
     }
 
     /// The vocabulary file to use.
