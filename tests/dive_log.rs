@@ -5,27 +5,11 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::Duration;
 
-fn sitl_binary() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    dir.join("hippo3d-sitl")
-}
+mod common;
 
 fn dive() -> &'static Path {
     static DIVE: OnceLock<PathBuf> = OnceLock::new();
-    DIVE.get_or_init(|| {
-        let out = std::env::temp_dir().join(format!("hippo3d-mcap-{}", std::process::id()));
-        let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/revisit.toml");
-        let run = Command::new(sitl_binary())
-            .args(["generate", "--scenario"])
-            .arg(&scenario)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-        out
-    })
+    DIVE.get_or_init(|| common::generate("revisit", "mcap", true))
 }
 
 #[test]

@@ -2,17 +2,11 @@
 //! handshake, the requested rates, the estimates (rate, ids, no NaN, error against the truth), and the faults.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn sitl_binary() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let bin = dir.join("hippo3d-sitl");
-    assert!(bin.exists(), "{} is missing: build the workspace first (`make test` does)", bin.display());
-    bin
-}
+mod common;
+use common::sitl_binary;
 
 /// Waits for a child, killing it after `limit` (a test never hangs).
 fn wait(mut child: Child, limit: Duration, what: &str) -> std::process::Output {
@@ -36,7 +30,7 @@ struct Session {
 /// vehicle announced; both stop by themselves.
 fn session(tag: &str, vehicle_link: &str, companion_kind: &str, vehicle_args: &[&str], run_args: &[&str]) -> Session {
     let report = std::env::temp_dir().join(format!("hippo3d-live-{tag}-{}.json", std::process::id()));
-    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/short.toml");
+    let scenario = common::scenario("short");
     let mut vehicle = Command::new(sitl_binary())
         .args(["vehicle", "--duration", "20", "--link", vehicle_link, "--scenario"])
         .arg(&scenario)

@@ -3,27 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn sitl_binary() -> PathBuf {
-    // target/<profile>/deps/replay-… → target/<profile>/hippo3d-sitl
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let bin = dir.join("hippo3d-sitl");
-    assert!(bin.exists(), "{} is missing: build the workspace first (`make test` does)", bin.display());
-    bin
-}
+mod common;
 
 fn dive(tag: &str) -> PathBuf {
-    let out = std::env::temp_dir().join(format!("hippo3d-replay-{tag}-{}", std::process::id()));
-    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/short.toml");
-    let run = Command::new(sitl_binary())
-        .args(["generate", "--no-frames", "--scenario"])
-        .arg(&scenario)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    out
+    common::generate("short", &format!("replay-{tag}"), false)
 }
 
 fn replay(tlog: &Path, trajectory: &Path) -> serde_json::Value {

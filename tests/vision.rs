@@ -12,30 +12,12 @@ use hippo3d::vision::vocabulary::{TrainOptions, Vocabulary};
 use hippo3d::vision::{Detector, VisionParams};
 use opencv::prelude::*;
 
-fn sitl_binary() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let bin = dir.join("hippo3d-sitl");
-    assert!(bin.exists(), "{} is missing: build the workspace first (`make test` does)", bin.display());
-    bin
-}
+mod common;
 
 /// The revisit dive, generated once for all the tests of this file.
 fn dive() -> &'static Path {
     static DIVE: OnceLock<PathBuf> = OnceLock::new();
-    DIVE.get_or_init(|| {
-        let out = std::env::temp_dir().join(format!("hippo3d-vision-{}", std::process::id()));
-        let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/scenarios/revisit.toml");
-        let run = Command::new(sitl_binary())
-            .args(["generate", "--scenario"])
-            .arg(&scenario)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-        out
-    })
+    DIVE.get_or_init(|| common::generate("revisit", "vision", true))
 }
 
 /// Truth (t µs, north, east, yaw rad) of the dive.
