@@ -32,7 +32,8 @@ test: deps
 	$(CARGO) test --release --locked --workspace
 
 bench: deps
-	$(CARGO) bench --locked --bench pose_cells --bench vision
+	$(CARGO) bench --locked -p hippo3d-core --bench pose_cells
+	$(CARGO) bench --locked -p hippo3d --bench vision
 
 fmt:
 	$(CARGO) fmt --all

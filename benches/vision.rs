@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use hippo3d::io::camera::list_frames;
 use hippo3d::vision::bow::TemplateStore;
-use hippo3d::vision::camera::list_frames;
 use hippo3d::vision::features::read_image;
 use hippo3d::vision::frontend::ViewFrontEnd;
 use hippo3d::vision::{Detector, VisionParams};

@@ -1,4 +1,6 @@
-//! Loading parameter files from disk (the core itself reads no files).
+//! Parameter files: the one place that gathers every section's parameters (the core's, `[inputs]`, `[companion]`,
+//! `[vision]`, `[log]`) from one TOML file. It sits above the modules that own those sections and is imported only
+//! by the drivers and the tools (the core itself reads no files).
 
 use std::path::Path;
 
@@ -39,13 +41,13 @@ pub struct ProgramParams {
     /// The SLAM core's parameters.
     pub slam: crate::core::Params,
     /// How autopilot messages become core inputs.
-    pub inputs: crate::app::inputs::InputParams,
+    pub inputs: crate::companion::inputs::InputParams,
     /// The companion's link behaviour and output.
-    pub companion: crate::app::companion::CompanionParams,
+    pub companion: crate::companion::CompanionParams,
     /// The camera front end.
     pub vision: crate::vision::VisionParams,
     /// The MCAP dive log.
-    pub log: crate::dive_log::LogParams,
+    pub log: crate::io::dive_log::LogParams,
 }
 
 /// Removes `[name]` from `table` and parses it (defaults when absent).
@@ -66,13 +68,13 @@ impl ProgramParams {
     pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
         use crate::core::ParamsError;
         let mut table: toml::Table = toml::from_str(text).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        let inputs: crate::app::inputs::InputParams = take_section(&mut table, "inputs")?;
+        let inputs: crate::companion::inputs::InputParams = take_section(&mut table, "inputs")?;
         inputs.validate()?;
-        let companion: crate::app::companion::CompanionParams = take_section(&mut table, "companion")?;
+        let companion: crate::companion::CompanionParams = take_section(&mut table, "companion")?;
         companion.validate()?;
         let vision: crate::vision::VisionParams = take_section(&mut table, "vision")?;
         vision.validate()?;
-        let log: crate::dive_log::LogParams = take_section(&mut table, "log")?;
+        let log: crate::io::dive_log::LogParams = take_section(&mut table, "log")?;
         log.validate()?;
         let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
         Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision, log })

@@ -1,18 +1,24 @@
 //! hippo3d: GPS-free navigation for underwater vehicles — Hippo 3D (RatSLAM extended to 3-D) on a MAVLink
-//! companion computer.
+//! companion computer. The rooms, from the bottom up (a module uses only the rooms above it in this list; see
+//! docs/ARCHITECTURE.md):
 //!
-//! - [`core`]: the pure, deterministic SLAM (pose cells, view cells, experience map).
-//! - [`app`]: the commands' wiring: the companion logic, `run`, `replay`, the benchmarks.
-//! - [`config`]: loading parameter files.
-//! - [`mavlink`]: .tlog reading, frame splitting and the estimates' encoding.
-//! - [`dive_log`]: the MCAP dive log for Foxglove.
+//! - [`core`]: the pure, deterministic SLAM (the `hippo3d-core` crate: pose cells, view cells, experience map).
+//! - [`companion`]: the pure companion: MAVLink messages and the clock in, messages out (start-up and commands,
+//!   input fusion, the estimate publisher, health).
 //! - [`vision`]: camera images → view observations (OpenCV).
-//! - [`link`]: the MAVLink transports (UDP, TCP, serial) with reconnection, and the one clock of all inputs.
+//! - [`io`]: the edges: link transports, MAVLink framing and .tlog, the Water Linked DVL, camera sources, TUM
+//!   trajectories, the MCAP dive log.
+//! - [`config`]: the one place that gathers every section's parameters from a file.
+//! - [`run`] and [`replay`]: the drivers, the only places where the edges meet the companion and the core.
+//! - [`tools`]: benchmarks, eval, plots, the demo, vocabulary training and map summaries; they use the product, the
+//!   product never uses them.
 
-pub mod app;
+pub use hippo3d_core as core;
+
+pub mod companion;
 pub mod config;
-pub mod core;
-pub mod dive_log;
-pub mod link;
-pub mod mavlink;
+pub mod io;
+pub mod replay;
+pub mod run;
+pub mod tools;
 pub mod vision;

@@ -1,6 +1,6 @@
 //! The Case Study One benchmark's own run, as a smoke test: Hippo 3D beats dead reckoning.
 
-use hippo3d::app::case_study_one::{self, Config};
+use hippo3d::tools::case_study_one::{self, Config};
 
 #[test]
 fn two_seeds_beat_dead_reckoning() {

@@ -1,10 +1,10 @@
 //! The companion's protocol logic driven with hand-made messages and a hand-made clock (no sockets): start-up,
 //! commands one at a time with retries, TIMESYNC, origin fallbacks, the estimate stream, stale stops, resets, PX4.
 
-use hippo3d::app::companion::{AutopilotChoice, Companion, CompanionOptions, CompanionParams, GeoOrigin, COMPONENT_ID};
-use hippo3d::app::inputs::InputParams;
+use hippo3d::companion::encode::{decoded_sigmas, Autopilot};
+use hippo3d::companion::inputs::InputParams;
+use hippo3d::companion::{AutopilotChoice, Companion, CompanionOptions, CompanionParams, GeoOrigin, COMPONENT_ID};
 use hippo3d::core::Params;
-use hippo3d::mavlink::encode::{decoded_sigmas, Autopilot};
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MavHeader;
 

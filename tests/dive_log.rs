@@ -46,7 +46,7 @@ fn a_replay_log_has_every_topic_typed_monotonic_and_the_map_counts() {
             last_map = Some(message.data.into_owned());
         }
     }
-    for (topic, schema) in hippo3d::dive_log::topics() {
+    for (topic, schema) in hippo3d::io::dive_log::topics() {
         let (name, _, count) = seen.get(*topic).unwrap_or_else(|| panic!("{topic} missing: {seen:?}"));
         assert_eq!(name, schema, "{topic}");
         assert!(*count > 0, "{topic}");

@@ -1,6 +1,7 @@
 //! Trajectory errors on hand-made trajectories with known answers.
 
-use hippo3d::app::eval::{associate, evaluate, umeyama, TimedPose};
+use hippo3d::io::tum::TimedPose;
+use hippo3d::tools::eval::{associate, evaluate, umeyama};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 /// A straight line north at 1 m/s, a pose every second, heading north.

@@ -1,7 +1,7 @@
 //! The MAVLink edge: .tlog reading with resynchronisation, and VISION_POSITION_ESTIMATE encoding.
 
-use hippo3d::mavlink::encode::{covariance, decoded_sigmas, vision_position_estimate, Autopilot, EncodeError};
-use hippo3d::mavlink::tlog::TlogReader;
+use hippo3d::companion::encode::{covariance, decoded_sigmas, vision_position_estimate, Autopilot, EncodeError};
+use hippo3d::io::tlog::TlogReader;
 use mavlink::dialects::ardupilotmega::{MavMessage, ATTITUDE_DATA, SCALED_PRESSURE2_DATA};
 use mavlink::{MavHeader, MavlinkReader};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};

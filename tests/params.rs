@@ -1,10 +1,10 @@
 //! The parameter files: defaults in code equal `params/default.toml`; bad files get errors naming the key.
 
-use hippo3d::app::case_study_one;
-use hippo3d::app::companion::CompanionParams;
-use hippo3d::app::inputs::InputParams;
+use hippo3d::companion::inputs::InputParams;
+use hippo3d::companion::CompanionParams;
 use hippo3d::config::ProgramParams;
 use hippo3d::core::{Params, ParamsError};
+use hippo3d::tools::case_study_one;
 
 fn repo_file(name: &str) -> String {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name);
@@ -21,7 +21,7 @@ fn default_toml_equals_the_defaults_in_code() {
     let companion = file.remove("companion").expect("a [companion] section");
     let vision = file.remove("vision").expect("a [vision] section");
     let log = file.remove("log").expect("a [log] section");
-    assert_eq!(log, toml::Value::try_from(hippo3d::dive_log::LogParams::default()).unwrap());
+    assert_eq!(log, toml::Value::try_from(hippo3d::io::dive_log::LogParams::default()).unwrap());
     assert_eq!(vision, toml::Value::try_from(hippo3d::vision::VisionParams::default()).unwrap());
     assert_eq!(toml::Value::Table(file), toml::Value::try_from(Params::default()).unwrap());
     assert_eq!(inputs, toml::Value::try_from(InputParams::default()).unwrap());

@@ -84,12 +84,12 @@ fn replay_errors_are_clear() {
 /// The first `seconds` of a tlog (whole records, by their stamps).
 fn head_of(tlog: &Path, seconds: f64, out: &Path) {
     let bytes = std::fs::read(tlog).unwrap();
-    let records = hippo3d::mavlink::tlog::TlogReader::new(&bytes).collect::<Vec<_>>();
+    let records = hippo3d::io::tlog::TlogReader::new(&bytes).collect::<Vec<_>>();
     let t0 = records[0].unix_us;
     let mut w = Vec::new();
     for r in records.iter().take_while(|r| (r.unix_us - t0) as f64 * 1e-6 < seconds) {
         w.extend_from_slice(&r.unix_us.to_be_bytes());
-        w.extend(hippo3d::mavlink::frames::encode_v2(r.header, &r.message));
+        w.extend(hippo3d::io::frames::encode_v2(r.header, &r.message));
     }
     std::fs::write(out, w).unwrap();
 }
@@ -105,7 +105,7 @@ fn realtime_replay_gives_the_fast_replays_trajectory_and_send_emits_the_estimate
     socket.set_read_timeout(Some(std::time::Duration::from_millis(200))).unwrap();
     let addr = socket.local_addr().unwrap();
     let receiver = std::thread::spawn(move || {
-        let mut splitter = hippo3d::mavlink::frames::FrameSplitter::new();
+        let mut splitter = hippo3d::io::frames::FrameSplitter::new();
         let mut frames = Vec::new();
         let mut buf = [0u8; 2048];
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);

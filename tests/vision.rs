@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
+use hippo3d::io::camera::{list_frames, Camera, CameraSource};
 use hippo3d::vision::bow::BowVector;
-use hippo3d::vision::camera::{list_frames, Camera, CameraSource};
 use hippo3d::vision::features::{read_image, FeatureExtractor};
 use hippo3d::vision::frontend::ViewFrontEnd;
 use hippo3d::vision::vocabulary::{TrainOptions, Vocabulary};

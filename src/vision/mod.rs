@@ -1,14 +1,13 @@
-//! Vision at the edge (OpenCV): camera images → local-view observations for the core (the paper's §III-B.1).
+//! Vision (OpenCV): camera images → local-view observations for the core (the paper's §III-B.1). It may use the
+//! core's types and OpenCV; it knows nothing of the link, the companion or where images come from (`io::camera`).
 //!
 //! - [`features`]: keypoints and descriptors (SIFT by default, ORB as the fast option), with optional underwater
 //!   preprocessing (grey, CLAHE).
 //! - [`vocabulary`]: k-means visual words with their inverse document frequencies, trained, saved and loaded.
 //! - [`bow`]: tf-idf histograms and the inverted-index template store (pure Rust).
 //! - [`frontend`]: gating, histogram, matching: a view cell's template id and score, or a new template.
-//! - [`camera`]: the sources (V4L2, video file, RTSP, GStreamer, `dir:`), reopened with back-off.
 
 pub mod bow;
-pub mod camera;
 pub mod features;
 pub mod frontend;
 pub mod vocabulary;

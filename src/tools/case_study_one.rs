@@ -12,7 +12,10 @@
 //! template, replaced with probability R by a template drawn uniformly from every place of the grid around the
 //! survey.
 
+use std::path::Path;
 use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -241,7 +244,7 @@ impl PlaceGrid {
 }
 
 /// Runs one seed at wrong-template rate `r`.
-pub fn run(config: &Config, seed: u64, r: f64) -> anyhow::Result<(RunResult, RunTrace)> {
+pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> {
     let s = &config.scenario;
     let truth = truth_path(s);
     let grid = PlaceGrid::new(s);
@@ -385,4 +388,75 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
         return Err(bad());
     }
     Ok((1..=n).collect())
+}
+
+/// `hippo3d bench case-study-one`: runs the seeds, prints a row per seed and the summary (or one JSON object), and
+/// plots the first seed when asked.
+pub fn bench(seeds: &str, r: f64, params: &Path, json: bool, plot: Option<&Path>) -> Result<()> {
+    if !(0.0..=1.0).contains(&r) {
+        bail!("--wrong-template-rate {r}: must be in [0, 1]");
+    }
+    let seeds = parse_seeds(seeds).map_err(anyhow::Error::msg)?;
+    let config: Config = crate::config::load_toml(params)?;
+    config.slam.validate().with_context(|| format!("{}", params.display()))?;
+    let mut runs = Vec::new();
+    for (i, &seed) in seeds.iter().enumerate() {
+        let (result, trace) = run(&config, seed, r).with_context(|| format!("case study one, seed {seed}"))?;
+        if i == 0 {
+            if let Some(path) = plot {
+                super::plot::case_study_one(path, &trace, &result)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+        }
+        if !json {
+            if i == 0 {
+                println!(
+                    "{:>5} {:>12} {:>12} {:>7} {:>12} {:>12} {:>6} {:>6} {:>6} {:>9}",
+                    "seed",
+                    "DR ATE m",
+                    "map ATE m",
+                    "ratio",
+                    "DR final m",
+                    "map final m",
+                    "loops",
+                    "exps",
+                    "views",
+                    "steps/s"
+                );
+            }
+            println!(
+                "{:>5} {:>12.2} {:>12.2} {:>7.3} {:>12.2} {:>12.2} {:>6} {:>6} {:>6} {:>9.0}",
+                result.seed,
+                result.dr_ate_rmse_m,
+                result.map_ate_rmse_m,
+                result.ratio,
+                result.dr_final_error_m,
+                result.map_final_error_m,
+                result.loop_closures,
+                result.experiences,
+                result.view_cells,
+                result.steps_per_s
+            );
+        }
+        runs.push(result);
+    }
+    let summary = summarise(&runs, r);
+    if json {
+        println!("{}", serde_json::json!({ "runs": runs, "summary": summary }));
+    } else {
+        println!(
+            "R = {:.2}: {} runs, median ratio {:.3}, max ratio {:.3}, map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m, mean loop closures {:.1}, {:.0} steps/s",
+            r,
+            summary.runs,
+            summary.median_ratio,
+            summary.max_ratio,
+            summary.runs_map_better,
+            summary.runs,
+            summary.mean_dr_ate_rmse_m,
+            summary.mean_map_ate_rmse_m,
+            summary.mean_loop_closures,
+            summary.mean_steps_per_s
+        );
+    }
+    Ok(())
 }

@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::replay::Stamped;
+use crate::io::tum::Stamped;
 
 /// One topic of a dive log.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -132,4 +132,21 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         map,
         trajectory,
     })
+}
+
+impl LogSummary {
+    /// The summary as text: one line, then the topics with their schemas and message counts.
+    pub fn text(&self, file: &Path) -> String {
+        let mut lines = vec![format!(
+            "{}: {:.0} s{}, {} experiences, {} links, {} loop closures",
+            file.display(),
+            self.duration_s,
+            if self.finished { "" } else { " (not finished: read up to its last whole chunk)" },
+            self.experiences,
+            self.links,
+            self.loop_closures
+        )];
+        lines.extend(self.topics.iter().map(|(topic, t)| format!("  {topic:<26} {:<26} {:>7}", t.schema, t.messages)));
+        lines.join("\n")
+    }
 }

@@ -1,4 +1,4 @@
-//! PNG plots (plotters).
+//! PNG plots (plotters): trajectories with their errors over time, and the paper's Fig. 6 for Case Study One.
 
 use std::path::Path;
 

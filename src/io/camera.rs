@@ -12,8 +12,8 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use opencv::videoio::{VideoCapture, CAP_ANY, CAP_FFMPEG, CAP_GSTREAMER, CAP_V4L2};
 
-use super::features::read_image;
-use super::VisionError;
+use crate::vision::features::read_image;
+use crate::vision::VisionError;
 
 /// Where images come from.
 #[derive(Debug, Clone, PartialEq, Eq)]

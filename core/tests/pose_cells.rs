@@ -1,7 +1,7 @@
 //! Properties of the pose-cell network.
 
-use hippo3d::core::params::PoseCellParams;
-use hippo3d::core::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
+use hippo3d_core::params::PoseCellParams;
+use hippo3d_core::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
 use proptest::prelude::*;
 
 fn settled(params: &PoseCellParams, centre: CellCoord) -> PoseCells {

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use crate::vision::camera::list_frames;
+use crate::io::camera::list_frames;
 use crate::vision::features::{read_image, FeatureExtractor};
 use crate::vision::frontend::ViewFeatures;
 use crate::vision::frontend::ViewFrontEnd;
@@ -79,7 +79,7 @@ struct TruthPose {
 }
 
 fn load_truth(path: &Path) -> Result<Vec<TruthPose>> {
-    Ok(super::eval::read_tum(path)?
+    Ok(crate::io::tum::read_tum(path)?
         .into_iter()
         .map(|(t_s, pose)| TruthPose {
             t_us: (t_s * 1e6).round() as u64,
@@ -248,4 +248,27 @@ pub fn place_recognition(
         at_threshold,
         sweep,
     })
+}
+
+impl PlaceRecognition {
+    /// The result as a table: the operating point, then the threshold sweep.
+    pub fn text(&self) -> String {
+        let mut lines = vec![
+            format!(
+                "{}: {} frames, {} views, {:.0} features/view, {:.1} ms/view for features + histogram",
+                self.detector, self.frames, self.views, self.mean_features, self.features_ms
+            ),
+            format!(
+                "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9}",
+                "threshold", "precision", "recall", "right", "wrong", "revisits", "templates"
+            ),
+        ];
+        for p in std::iter::once(&self.at_threshold).chain(&self.sweep) {
+            lines.push(format!(
+                "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9}",
+                p.threshold, p.precision, p.recall, p.true_matches, p.false_matches, p.revisits, p.templates
+            ));
+        }
+        lines.join("\n")
+    }
 }

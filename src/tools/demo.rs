@@ -11,9 +11,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use super::eval::{self, Errors};
-use super::replay::{self, ReplayOptions, ReplayOutputs, ReplaySummary};
 use crate::config::ProgramParams;
-use crate::dive_log::DiveLog;
+use crate::io::dive_log::DiveLog;
+use crate::io::tum;
+use crate::replay::{self, ReplayOptions, ReplayOutputs, ReplaySummary};
 
 /// What the demo measured.
 #[derive(Debug, Clone, Serialize)]
@@ -68,7 +69,7 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let dive = out.join("dive");
     ensure_dive(scenario, &dive)?;
-    let truth = eval::read_tum(&dive.join("truth.tum"))?;
+    let truth = tum::read_tum(&dive.join("truth.tum"))?;
     let duration_s = truth.last().map_or(0.0, |t| t.0) - truth.first().map_or(0.0, |t| t.0);
     let bar = ProgressBar::new(duration_s.max(1.0) as u64);
     bar.set_style(
@@ -83,16 +84,15 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     let (summary, output) = replay::replay(&dive.join("dive.tlog"), params, &options, &mut sink)?;
     let est_path = out.join("hippo3d.tum");
     let dr_path = out.join("dead_reckoning.tum");
-    replay::write_tum(&est_path, &output.published)?;
-    replay::write_tum(&dr_path, &output.dead_reckoning)?;
-    let to_seconds = |poses: &[replay::Stamped]| -> Vec<eval::TimedPose> {
-        poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect()
-    };
+    tum::write_tum(&est_path, &output.published)?;
+    tum::write_tum(&dr_path, &output.dead_reckoning)?;
+    let to_seconds =
+        |poses: &[tum::Stamped]| -> Vec<tum::TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
     let (est, dr) = (to_seconds(&output.published), to_seconds(&output.dead_reckoning));
     let dead_reckoning = eval::evaluate("dead reckoning", &truth, &dr, 0.05, 10.0)?;
     let hippo3d = eval::evaluate("Hippo 3D", &truth, &est, 0.05, 10.0)?;
     let plot = out.join("demo.png");
-    let positions = |p: &[eval::TimedPose]| p.iter().map(|(t, x)| (*t, x.translation.vector)).collect();
+    let positions = |p: &[tum::TimedPose]| p.iter().map(|(t, x)| (*t, x.translation.vector)).collect();
     let tracks = [
         super::plot::Track { name: "truth", positions: positions(&truth), error: &[] },
         super::plot::Track {
@@ -118,4 +118,53 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
         mcap,
         plot,
     })
+}
+
+impl DemoResult {
+    /// The demo's table: dead reckoning against Hippo 3D, and where the outputs are.
+    pub fn text(&self, out: &Path) -> String {
+        let (d, h) = (&self.dead_reckoning, &self.hippo3d);
+        [
+            String::new(),
+            format!(
+                "{:<16} {:>8} {:>11} {:>9} {:>7} {:>14} {:>12}",
+                "", "ATE m", "ATE SE3 m", "final m", "RPE %", "loop closures", "× real time"
+            ),
+            format!(
+                "{:<16} {:>8.2} {:>11.2} {:>9.2} {:>7.2} {:>14} {:>12}",
+                "dead reckoning", d.ate_rmse_m, d.ate_aligned_rmse_m, d.final_error_m, d.rpe_percent, "-", "-"
+            ),
+            format!(
+                "{:<16} {:>8.2} {:>11.2} {:>9.2} {:>7.2} {:>14} {:>12.0}",
+                "Hippo 3D",
+                h.ate_rmse_m,
+                h.ate_aligned_rmse_m,
+                h.final_error_m,
+                h.rpe_percent,
+                self.replay.loop_closures,
+                self.replay.real_time_factor
+            ),
+            String::new(),
+            format!(
+                "{:.0} s dive, {:.0} m; Hippo 3D ATE = {:.2} × dead reckoning; {} camera views, {} templates, {} recognised",
+                self.replay.duration_s,
+                h.path_length_m,
+                self.ate_ratio,
+                self.replay.frames_processed,
+                self.replay.templates,
+                self.replay.views_recognised
+            ),
+            format!(
+                "plot: {}   trajectories: {}/hippo3d.tum, {}/dead_reckoning.tum",
+                self.plot.display(),
+                out.display(),
+                out.display()
+            ),
+            format!(
+                "open the dive in Foxglove: foxglove-studio {}   (or https://app.foxglove.dev → Open local file)",
+                self.mcap.display()
+            ),
+        ]
+        .join("\n")
+    }
 }

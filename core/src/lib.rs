@@ -1,4 +1,6 @@
-//! The pure Hippo 3D SLAM: no IO, no clocks, no globals; time is data.
+//! hippo3d-core, the pure Hippo 3D SLAM: no IO, no clocks, no globals; time is data. It may use only nalgebra,
+//! serde (with serde_json and toml for saved states and parameter text) and thiserror; its Cargo.toml has no IO
+//! crate, so the compiler keeps it pure. The same inputs give the same outputs, bit for bit.
 //!
 //! - [`pose_cells`]: the 4-D continuous attractor network over (x, y, z, yaw).
 //! - [`view_cells`]: local view cells and their Hebbian links to the pose cells.

@@ -3,8 +3,8 @@
 //! `cargo bench --bench pose_cells` (or `make bench`).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
-use hippo3d::core::params::PoseCellParams;
-use hippo3d::core::pose_cells::{CellCoord, PoseCellMotion, PoseCells};
+use hippo3d_core::params::PoseCellParams;
+use hippo3d_core::pose_cells::{CellCoord, PoseCellMotion, PoseCells};
 
 fn pose_cell_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("pose_cell_step");

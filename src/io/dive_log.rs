@@ -6,6 +6,9 @@
 //! `/hippo3d/dead_reckoning`, `/hippo3d/experience_map` (spheres, odometry links, loop-closure links),
 //! `/hippo3d/pose_cells` (the x–y activity at the decoded z and yaw), `/hippo3d/view`, `/camera/image`,
 //! `/mavlink/in`, `/mavlink/out`, `/hippo3d/events`.
+//!
+//! It takes plain records ([`Produced`]: frames, estimates, SLAM steps, events) and the core's state, never the
+//! companion's types.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -20,9 +23,51 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use thiserror::Error;
 
-use crate::app::companion::{Drained, Level};
-use crate::core::Hippo3d;
+use crate::core::{Hippo3d, StepOutput};
 use crate::vision::frontend::ViewObservation;
+
+/// How important a logged event is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogLevel {
+    /// Routine.
+    Info,
+    /// Something is wrong or degraded.
+    Warning,
+}
+
+/// An event for `/hippo3d/events`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogEvent<'a> {
+    /// When, µs on the inputs' clock.
+    pub t_us: u64,
+    /// How important.
+    pub level: LogLevel,
+    /// What happened.
+    pub text: &'a str,
+}
+
+/// An estimate sent to the autopilot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimateRecord {
+    /// The time the estimate refers to, µs on the inputs' clock.
+    pub t_us: u64,
+    /// The pose sent: map (NED) from body (FRD).
+    pub map_from_body: Isometry3<f64>,
+}
+
+/// What the product produced up to a time, as plain records: the frames sent, the estimates, the SLAM steps and
+/// the events.
+#[derive(Debug, Clone, Default)]
+pub struct Produced<'a> {
+    /// Frames sent (header and message).
+    pub messages: &'a [(MavHeader, MavMessage)],
+    /// Estimates sent.
+    pub estimates: Vec<EstimateRecord>,
+    /// SLAM step outputs.
+    pub steps: &'a [StepOutput],
+    /// Notable events.
+    pub events: Vec<LogEvent<'a>>,
+}
 
 /// The log cannot be written.
 #[derive(Debug, Error)]
@@ -313,7 +358,7 @@ impl DiveLog {
     }
 
     /// What the companion produced up to `t_us`, with the SLAM's state for the map and pose-cell views.
-    pub fn companion(&mut self, t_us: u64, drained: &Drained, slam: &Hippo3d) -> Result<(), LogError> {
+    pub fn companion(&mut self, t_us: u64, drained: &Produced, slam: &Hippo3d) -> Result<(), LogError> {
         if !self.world_sent {
             self.world_sent = true;
             // world (ENU, as Foxglove draws) → ned: x_enu = y_ned, y_enu = x_ned, z_enu = −z_ned.
@@ -325,13 +370,13 @@ impl DiveLog {
             }] });
             self.write("/tf", t_us, &tf)?;
         }
-        for (header, message) in &drained.messages {
+        for (header, message) in drained.messages {
             if self.params.mavlink {
                 let m = mavlink_json(t_us, header, message);
                 self.write("/mavlink/out", t_us, &m)?;
             }
         }
-        for p in &drained.published {
+        for p in &drained.estimates {
             let (t, q) = (p.map_from_body.translation.vector, p.map_from_body.rotation);
             let tf = json!({ "transforms": [{
                 "timestamp": stamp(p.t_us), "parent_frame_id": "ned", "child_frame_id": "base_link",
@@ -345,7 +390,7 @@ impl DiveLog {
                 self.trajectory.push((p.t_us, p.map_from_body));
             }
         }
-        for s in &drained.steps {
+        for s in drained.steps {
             let spacing = (self.params.trajectory_spacing_s * 1e6) as u64;
             if self.dead_reckoning.last().is_none_or(|(t, _)| s.t_us >= t + spacing) {
                 self.dead_reckoning.push((s.t_us, s.odom_from_body));
@@ -356,8 +401,8 @@ impl DiveLog {
         }
         for e in &drained.events {
             let level = match e.level {
-                Level::Info => 2,
-                Level::Warning => 3,
+                LogLevel::Info => 2,
+                LogLevel::Warning => 3,
             };
             let log = json!({
                 "timestamp": stamp(e.t_us), "level": level, "message": e.text, "name": "hippo3d", "file": "", "line": 0,

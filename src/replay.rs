@@ -2,18 +2,20 @@
 //! as possible (or paced to real time with `realtime`); the same inputs give the same estimates.
 
 use std::collections::BTreeMap;
-use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::companion::{Companion, CompanionOptions, Drained, Event};
+use crate::companion::{Companion, CompanionOptions, Drained, Event, Level};
 use crate::config::ProgramParams;
 use crate::core::StepOutput;
-use crate::mavlink::tlog::TlogReader;
-use crate::vision::camera::list_frames;
+use crate::io::camera::list_frames;
+use crate::io::dive_log::{DiveLog, EstimateRecord, LogEvent, LogLevel, Produced};
+use crate::io::link::{Clock, Link, LinkAddr};
+use crate::io::tlog::TlogReader;
+use crate::io::tum::write_tum;
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
 use mavlink::dialects::ardupilotmega::MavMessage;
 
@@ -73,8 +75,7 @@ const MAX_BACKWARD_US: u64 = 1_000_000;
 /// … or forward this far before the next record must confirm them.
 const MAX_FORWARD_US: u64 = 5_000_000;
 
-/// A pose with its time: (UNIX µs, map_from_body or odom_from_body).
-pub type Stamped = (u64, nalgebra::Isometry3<f64>);
+use crate::io::tum::Stamped;
 
 /// What a replay produced besides its summary.
 #[derive(Debug, Default)]
@@ -118,9 +119,9 @@ impl ReplaySink for () {
 /// log time to a progress bar.
 pub struct ReplayOutputs {
     /// Send every frame the companion produces here.
-    pub send: Option<crate::link::Link>,
+    pub send: Option<Link>,
     /// The dive log.
-    pub log: Option<crate::dive_log::DiveLog>,
+    pub log: Option<DiveLog>,
     /// Advanced to the seconds of log replayed.
     pub progress: Option<indicatif::ProgressBar>,
     first_us: Option<u64>,
@@ -128,11 +129,7 @@ pub struct ReplayOutputs {
 
 impl ReplayOutputs {
     /// Outputs to any of a link, a dive log and a progress bar.
-    pub fn new(
-        send: Option<crate::link::Link>,
-        log: Option<crate::dive_log::DiveLog>,
-        progress: Option<indicatif::ProgressBar>,
-    ) -> Self {
+    pub fn new(send: Option<Link>, log: Option<DiveLog>, progress: Option<indicatif::ProgressBar>) -> Self {
         Self { send, log, progress, first_us: None }
     }
 }
@@ -145,11 +142,11 @@ impl ReplaySink for ReplayOutputs {
         }
         if let Some(link) = &self.send {
             for (header, message) in &drained.messages {
-                link.send_blocking(crate::mavlink::frames::encode_v2(*header, message));
+                link.send_blocking(crate::io::frames::encode_v2(*header, message));
             }
         }
         if let Some(log) = &mut self.log {
-            log.companion(t_us, drained, companion.slam())?;
+            log.companion(t_us, &produced(drained), companion.slam())?;
         }
         Ok(())
     }
@@ -176,6 +173,31 @@ impl ReplaySink for ReplayOutputs {
             log.finish(t_us, companion.slam())?;
         }
         Ok(())
+    }
+}
+
+/// The companion's output as the dive log's plain records (used by both drivers).
+pub(crate) fn produced(drained: &Drained) -> Produced<'_> {
+    Produced {
+        messages: &drained.messages,
+        estimates: drained
+            .published
+            .iter()
+            .map(|p| EstimateRecord { t_us: p.t_us, map_from_body: p.map_from_body })
+            .collect(),
+        steps: &drained.steps,
+        events: drained
+            .events
+            .iter()
+            .map(|e| LogEvent {
+                t_us: e.t_us,
+                level: match e.level {
+                    Level::Info => LogLevel::Info,
+                    Level::Warning => LogLevel::Warning,
+                },
+                text: &e.text,
+            })
+            .collect(),
     }
 }
 
@@ -316,25 +338,90 @@ pub fn replay(
     Ok((summary, output))
 }
 
-/// Writes a trajectory in TUM format (`t x y z qx qy qz qw`, t in seconds).
-pub fn write_tum(path: &Path, poses: &[Stamped]) -> Result<()> {
-    let mut w =
-        std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
-    for (t_us, pose) in poses {
-        let (p, q) = (pose.translation.vector, pose.rotation);
-        writeln!(
-            w,
-            "{:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}",
-            *t_us as f64 * 1e-6,
-            p.x,
-            p.y,
-            p.z,
-            q.i,
-            q.j,
-            q.k,
-            q.w
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+/// Where `hippo3d replay` writes: the dive log, a link to send the estimates to, the trajectories.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayTargets {
+    /// Write the dive log (MCAP) here.
+    pub mcap: Option<PathBuf>,
+    /// Send the estimates (and heartbeats) to this link.
+    pub send: Option<LinkAddr>,
+    /// Write the published trajectory (TUM) here.
+    pub trajectory: Option<PathBuf>,
+    /// Write the dead-reckoning trajectory (TUM) here.
+    pub dead_reckoning: Option<PathBuf>,
+}
+
+/// `hippo3d replay`: replays `tlog` into the targets; SIGINT/SIGTERM end the replay as at the end of the log, so
+/// the dive log is finished.
+pub fn replay_command(
+    tlog: &Path,
+    params: &ProgramParams,
+    mut options: ReplayOptions,
+    targets: ReplayTargets,
+) -> Result<ReplaySummary> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    options.stop = Some(stop.clone());
+    let log = match &targets.mcap {
+        Some(path) => Some(DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?),
+        None => None,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.spawn(async move {
+        crate::run::shutdown_signal().await;
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    let link = match &targets.send {
+        Some(addr) => {
+            Some(runtime.block_on(Link::open(addr, Clock::new())).with_context(|| format!("opening {addr}"))?)
+        }
+        None => None,
+    };
+    let mut outputs = ReplayOutputs::new(link, log, None);
+    let (summary, output) = replay(tlog, params, &options, &mut outputs)?;
+    if let Some(link) = &outputs.send {
+        runtime.block_on(link.flush(Duration::from_secs(2)));
     }
-    w.flush().with_context(|| format!("writing {}", path.display()))
+    if let Some(path) = &targets.trajectory {
+        write_tum(path, &output.published)?;
+    }
+    if let Some(path) = &targets.dead_reckoning {
+        write_tum(path, &output.dead_reckoning)?;
+    }
+    Ok(summary)
+}
+
+impl ReplaySummary {
+    /// The summary as text: one line, the camera's line, the messages by name and the refusals by reason.
+    pub fn text(&self, tlog: &Path) -> String {
+        let mut lines = vec![format!(
+            "{}: {:.0} s of log, {} odometry steps, {} estimates, {} experiences, {} loop closures, {} resets, {} corrupt records, {:.0}× real time",
+            tlog.display(),
+            self.duration_s,
+            self.steps,
+            self.estimates,
+            self.experiences,
+            self.loop_closures,
+            self.resets,
+            self.corrupt_records,
+            self.real_time_factor
+        )];
+        if self.frames > 0 {
+            lines.push(format!(
+                "  camera: {} frames, {} looked at ({:.1} ms each), {} templates, {} recognised, {} bad",
+                self.frames,
+                self.frames_processed,
+                self.vision_ms_per_frame,
+                self.templates,
+                self.views_recognised,
+                self.frames_bad
+            ));
+        }
+        lines.extend(self.messages.iter().map(|(name, n)| format!("  {name:<24} {n}")));
+        lines.extend(self.rejected_inputs.iter().map(|(reason, n)| format!("  refused: {reason:<24} {n}")));
+        lines.join("\n")
+    }
 }

@@ -1,6 +1,6 @@
 //! The Hippo 3D step: determinism, save/load, input checks, published pose.
 
-use hippo3d::core::{BodyMotion, Hippo3d, InputError, MapEvent, OdometryInput, Params, StepOutput, ViewInput};
+use hippo3d_core::{BodyMotion, Hippo3d, InputError, MapEvent, OdometryInput, Params, StepOutput, ViewInput};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -12,13 +12,13 @@ use serde::Serialize;
 use tokio::io::AsyncBufReadExt;
 use tokio::sync::mpsc;
 
-use super::companion::{Companion, CompanionOptions, CompanionStats, Level};
-use super::dvl::{parse_line, DvlReport};
+use crate::companion::{Companion, CompanionOptions, CompanionStats, Level};
 use crate::config::ProgramParams;
-use crate::dive_log::DiveLog;
-use crate::link::{Clock, Link, LinkAddr, LinkEvent};
-use crate::mavlink::frames::{encode_v2, FrameSplitter};
-use crate::vision::camera::{Camera, CameraSource};
+use crate::io::camera::{Camera, CameraSource};
+use crate::io::dive_log::DiveLog;
+use crate::io::frames::{encode_v2, FrameSplitter};
+use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
+use crate::io::water_linked::{parse_line, DvlReport};
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
 use crate::vision::VisionParams;
 
@@ -306,7 +306,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     summary.duration_s = (t_us - started) as f64 * 1e-6;
     summary.bad_frames = splitter.bad_frames;
     summary.send_drops = link.dropped();
-    summary.receive_drops = crate::link::receive_drops();
+    summary.receive_drops = crate::io::link::receive_drops();
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     summary.experiences = companion.slam().experience_map().map_or(0, |m| m.experiences().len());
     summary.companion = companion.stats.clone();
@@ -330,12 +330,12 @@ fn flush(companion: &mut Companion, link: &Link, log: Option<&mut DiveLog>, t_us
         link.send(encode_v2(*header, message));
     }
     if let Some(log) = log {
-        log_or_warn(log.companion(t_us, &drained, companion.slam()));
+        log_or_warn(log.companion(t_us, &crate::replay::produced(&drained), companion.slam()));
     }
 }
 
 /// The dive log failing (a full disk) must not stop the vehicle's navigation: warn, once a second at most.
-fn log_or_warn(result: Result<(), crate::dive_log::LogError>) {
+fn log_or_warn(result: Result<(), crate::io::dive_log::LogError>) {
     static LAST: std::sync::Mutex<Option<std::time::Instant>> = std::sync::Mutex::new(None);
     if let Err(e) = result {
         let mut last = LAST.lock().unwrap_or_else(|p| p.into_inner());
@@ -404,5 +404,25 @@ async fn wl_dvl_task(addr: String, tx: mpsc::Sender<(u64, DvlMessage)>, clock: C
         }
         tokio::time::sleep(backoff).await;
         backoff = (backoff * 2).min(Duration::from_secs(5));
+    }
+}
+
+impl RunSummary {
+    /// The end-of-session summary as one line of text.
+    pub fn text(&self) -> String {
+        let c = &self.companion;
+        format!(
+            "{:.0} s: {} estimates sent, {} odometry steps, {} experiences, {} loop closures, {} resets, autopilot lost {} / regained {} / rebooted {}, {} bad frames",
+            self.duration_s,
+            c.estimates,
+            c.steps,
+            self.experiences,
+            c.loop_closures,
+            c.resets,
+            c.autopilot_lost,
+            c.autopilot_regained,
+            c.autopilot_reboots,
+            self.bad_frames
+        )
     }
 }

@@ -1,8 +1,8 @@
 //! The experience map: Eq. 10 correction, the anchor, yaw averaging.
 
-use hippo3d::core::experience_map::{circular_mean, level_pose, mean_yaw, yaw_of, ExperienceMap};
-use hippo3d::core::params::ExperienceMapParams;
-use hippo3d::core::pose_cells::CellCoord;
+use hippo3d_core::experience_map::{circular_mean, level_pose, mean_yaw, yaw_of, ExperienceMap};
+use hippo3d_core::params::ExperienceMapParams;
+use hippo3d_core::pose_cells::CellCoord;
 use nalgebra::{Isometry3, Quaternion, UnitQuaternion, Vector3};
 
 const CELL: CellCoord = CellCoord { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 };

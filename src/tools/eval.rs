@@ -8,39 +8,14 @@
 //!   RMSE over all pairs, in metres, and as a percentage of the segment.
 //! - Final error: the position difference at the last associated pose.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+use super::plot::Track;
+use crate::io::tum::{read_tum, TimedPose};
+use nalgebra::{Isometry3, Matrix3, Vector3};
 use serde::Serialize;
-
-/// A timed pose (seconds, world_from_body).
-pub type TimedPose = (f64, Isometry3<f64>);
-
-/// Reads a TUM trajectory (`t x y z qx qy qz qw`; `#` comments).
-pub fn read_tum(path: &Path) -> Result<Vec<TimedPose>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut poses = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let v: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>().unwrap_or_default();
-        if v.len() != 8 || !v.iter().all(|x| x.is_finite()) {
-            bail!("{}:{}: expected 8 numbers `t x y z qx qy qz qw`", path.display(), i + 1);
-        }
-        let q = UnitQuaternion::from_quaternion(Quaternion::new(v[7], v[4], v[5], v[6]));
-        poses.push((v[0], Isometry3::from_parts(Translation3::new(v[1], v[2], v[3]), q)));
-    }
-    if poses.is_empty() {
-        bail!("{}: no poses", path.display());
-    }
-    if poses.windows(2).any(|w| w[1].0 < w[0].0) {
-        poses.sort_by(|a, b| a.0.total_cmp(&b.0));
-    }
-    Ok(poses)
-}
 
 /// Errors of one estimate.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -163,4 +138,56 @@ pub fn evaluate(
         path_length_m: *along.last().unwrap_or(&0.0),
         error_over_time: pairs.iter().zip(&errors).map(|((e, _), err)| (e.0, *err)).collect(),
     })
+}
+
+/// `hippo3d eval`: each estimate file against the truth file, and a plot of all of them when asked.
+pub fn evaluate_files(
+    truth: &Path,
+    estimates: &[PathBuf],
+    max_dt_s: f64,
+    segment_m: f64,
+    plot: Option<&Path>,
+) -> Result<Vec<Errors>> {
+    let truth_poses = read_tum(truth)?;
+    let mut results = Vec::new();
+    let mut poses_of = Vec::new();
+    for path in estimates {
+        let poses = read_tum(path)?;
+        let name = path.file_stem().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into());
+        results.push(evaluate(&name, &truth_poses, &poses, max_dt_s, segment_m)?);
+        poses_of.push(poses);
+    }
+    if let Some(png) = plot {
+        let positions = |p: &[TimedPose]| p.iter().map(|(t, x)| (*t, x.translation.vector)).collect();
+        let mut tracks = vec![Track { name: "truth", positions: positions(&truth_poses), error: &[] }];
+        for (r, poses) in results.iter().zip(&poses_of) {
+            tracks.push(Track { name: &r.name, positions: positions(poses), error: &r.error_over_time });
+        }
+        let title =
+            results.iter().map(|r| format!("{} ATE {:.2} m", r.name, r.ate_rmse_m)).collect::<Vec<_>>().join(", ");
+        super::plot::trajectories(png, &title, &tracks).with_context(|| format!("writing {}", png.display()))?;
+    }
+    Ok(results)
+}
+
+/// The errors as a table, one estimate per row.
+pub fn table(results: &[Errors]) -> String {
+    let mut lines = vec![format!(
+        "{:<20} {:>6} {:>10} {:>12} {:>10} {:>7} {:>10} {:>9}",
+        "estimate", "poses", "ATE m", "ATE SE3 m", "RPE m", "RPE %", "final m", "path m"
+    )];
+    for r in results {
+        lines.push(format!(
+            "{:<20} {:>6} {:>10.3} {:>12.3} {:>10.3} {:>7.2} {:>10.3} {:>9.1}",
+            r.name,
+            r.poses,
+            r.ate_rmse_m,
+            r.ate_aligned_rmse_m,
+            r.rpe_rmse_m,
+            r.rpe_percent,
+            r.final_error_m,
+            r.path_length_m
+        ));
+    }
+    lines.join("\n")
 }

@@ -1,0 +1,310 @@
+//! The command line's definitions (clap) and the parsing of argument values. No behaviour: `main.rs` dispatches
+//! each command to the module that does it.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Args, Parser, Subcommand};
+
+use hippo3d::companion::{AutopilotChoice, DvlSource};
+use hippo3d::config::ProgramParams;
+use hippo3d::vision::Detector;
+
+#[derive(Parser)]
+#[command(name = "hippo3d", version, about = "GPS-free navigation for underwater vehicles (Hippo 3D SLAM)")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run on the vehicle: read the autopilot's link, run Hippo 3D, send VISION_POSITION_ESTIMATE (until
+    /// SIGINT/SIGTERM).
+    Run(RunArgs),
+    /// Replay a recorded dive (.tlog) through the same pipeline as `run`, with log time as the clock, as fast as
+    /// possible.
+    Replay(ReplayArgs),
+    /// Trajectory errors against the truth: ATE (unaligned and SE(3)-aligned), RPE per 10 m, final error.
+    Eval(EvalArgs),
+    /// A simulated dive end to end: generate it (or reuse it), replay it through the whole pipeline (vision
+    /// included), write dive.mcap, demo.png and the trajectories, and compare dead reckoning with Hippo 3D.
+    Demo(DemoArgs),
+    /// Summarise a dive log (MCAP): duration, topics and counts, experiences, links, loop closures; export the
+    /// final map and the published trajectory.
+    Map(MapArgs),
+    /// Visual vocabularies.
+    Vocab {
+        #[command(subcommand)]
+        vocab: Vocab,
+    },
+    /// Benchmarks that print a table (and JSON with --json).
+    Bench {
+        #[command(subcommand)]
+        bench: Bench,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum Vocab {
+    /// Train a vocabulary: k-means (k-means++ seeding, fixed seed) over descriptors sampled from recorded frames.
+    Train(VocabTrainArgs),
+}
+
+#[derive(Subcommand)]
+pub enum Bench {
+    /// Place recognition on a recorded dive's frames against its truth: precision and recall of "matched an
+    /// earlier template of the same place" (within --metres and --degrees of a view at least --min-age-s older).
+    PlaceRecognition(PlaceRecognitionArgs),
+    /// The paper's Case Study One: template-id views with wrong templates, noisy odometry, known truth.
+    CaseStudyOne(CaseStudyOneArgs),
+}
+
+/// Run on the vehicle: read the autopilot's link, run Hippo 3D, send VISION_POSITION_ESTIMATE (until
+#[derive(Args)]
+pub struct RunArgs {
+    /// The autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, tcpin:HOST:PORT or
+    /// serial:/dev/ttyACM0:115200. On BlueOS use a dedicated endpoint, e.g. tcpout:127.0.0.1:5777.
+    #[arg(long)]
+    pub link: String,
+    /// Parameter file (default: the built-in defaults, as params/default.toml).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// The camera: /dev/video0 or an index, a video file, an rtsp:// URL, a GStreamer pipeline `gst:… !
+    /// appsink` (the BlueROV2's stream: `gst:udpsrc port=5600 ! application/x-rtp,payload=96 ! rtph264depay !
+    /// avdec_h264 ! videoconvert ! appsink`), or dir:PATH (new images named <UNIX µs>.jpg). Without it the
+    /// SLAM runs on odometry alone.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Set the EKF origin: LAT,LON,ALT (degrees, degrees, metres). Without it the origin is left alone.
+    #[arg(long)]
+    pub origin: Option<String>,
+    /// Where DVL velocities come from: `mavlink` (VISION_POSITION_DELTA) or `wl:HOST:PORT` (a Water Linked
+    /// DVL's TCP JSON, port 16171).
+    #[arg(long, default_value = "mavlink")]
+    pub dvl: String,
+    /// ardupilot, px4, or auto (from the autopilot's HEARTBEAT).
+    #[arg(long, default_value = "auto")]
+    pub autopilot: String,
+    /// Also send ODOMETRY (331) (overrides companion.send_odometry).
+    #[arg(long)]
+    pub odometry: bool,
+    /// Write the dive log (MCAP, for Foxglove) here; SIGINT/SIGTERM finish it.
+    #[arg(long)]
+    pub mcap: Option<PathBuf>,
+    /// Stop by itself after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Print the end-of-session summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Replay a recorded dive (.tlog) through the same pipeline as `run`, with log time as the clock, as fast as
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// The .tlog (8-byte big-endian UNIX µs + one MAVLink frame per record).
+    pub tlog: PathBuf,
+    /// Parameter file (default: the built-in defaults, as params/default.toml).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Write the published trajectory (the estimates sent) here (TUM format).
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+    /// Write the dead-reckoning trajectory here (TUM format).
+    #[arg(long)]
+    pub dead_reckoning: Option<PathBuf>,
+    /// Camera frames (images named <UNIX µs>.jpg on the log's clock), paired with the log by time.
+    #[arg(long)]
+    pub frames: Option<PathBuf>,
+    /// Pace the replay to the log's real time (same estimates as the fast mode).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Send the estimates (and heartbeats) to this link, e.g. udpout:127.0.0.1:14550.
+    #[arg(long)]
+    pub send: Option<String>,
+    /// Write the dive log (MCAP, for Foxglove) here.
+    #[arg(long)]
+    pub mcap: Option<PathBuf>,
+    /// ardupilot, px4, or auto: whose covariance encoding to use.
+    #[arg(long, default_value = "auto")]
+    pub autopilot: String,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Trajectory errors against the truth: ATE (unaligned and SE(3)-aligned), RPE per 10 m, final error.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The true trajectory (TUM).
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// An estimated trajectory (TUM); repeat for more.
+    #[arg(long, required = true)]
+    pub estimate: Vec<PathBuf>,
+    /// Write a PNG: plan view, depth over time, error over time.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Association window, seconds.
+    #[arg(long, default_value_t = 0.05)]
+    pub max_dt: f64,
+    /// RPE segment length, metres.
+    #[arg(long, default_value_t = 10.0)]
+    pub segment: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A simulated dive end to end: generate it (or reuse it), replay it through the whole pipeline (vision
+#[derive(Args)]
+pub struct DemoArgs {
+    /// The scenario.
+    #[arg(long, default_value = "sitl/scenarios/pipeline.toml")]
+    pub scenario: PathBuf,
+    /// The output directory.
+    #[arg(long, default_value = "demo")]
+    pub out: PathBuf,
+    /// Parameter file.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Summarise a dive log (MCAP): duration, topics and counts, experiences, links, loop closures; export the
+#[derive(Args)]
+pub struct MapArgs {
+    /// The .mcap file.
+    pub file: PathBuf,
+    /// Write the final experience map here (JSON: experiences, odometry and loop-closure links).
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// Write the published trajectory here (TUM).
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Train a vocabulary: k-means (k-means++ seeding, fixed seed) over descriptors sampled from recorded frames.
+#[derive(Args)]
+pub struct VocabTrainArgs {
+    /// A directory of frames named <UNIX µs>.jpg (repeat for more).
+    #[arg(long, required = true)]
+    pub frames: Vec<PathBuf>,
+    /// Words (k).
+    #[arg(long, default_value_t = 1000)]
+    pub words: usize,
+    /// The vocabulary file to write.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// sift or orb (default: vision.detector of the parameters).
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Parameter file (its [vision] section: detector, features, preprocessing).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Images used at most (evenly spaced over all frames).
+    #[arg(long, default_value_t = 600)]
+    pub max_images: usize,
+    /// Descriptors sampled per image at most.
+    #[arg(long, default_value_t = 150)]
+    pub per_image: usize,
+    /// Descriptors clustered at most.
+    #[arg(long, default_value_t = 60_000)]
+    pub max_descriptors: usize,
+    /// k-means iterations.
+    #[arg(long, default_value_t = 25)]
+    pub iterations: u32,
+    /// Seed of the sampling and of k-means++.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Place recognition on a recorded dive's frames against its truth: precision and recall of "matched an
+#[derive(Args)]
+pub struct PlaceRecognitionArgs {
+    /// The dive directory (frames/, truth.tum), as `hippo3d-sitl generate` writes it.
+    pub dive: PathBuf,
+    /// sift or orb (default: vision.detector of the parameters).
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Parameter file.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Vocabulary file (default: vision.vocabulary, or params/vocabulary-<detector>.json).
+    #[arg(long)]
+    pub vocabulary: Option<PathBuf>,
+    /// Same place: within this distance, metres …
+    #[arg(long, default_value_t = 2.0)]
+    pub metres: f64,
+    /// … and this heading difference, degrees …
+    #[arg(long, default_value_t = 30.0)]
+    pub degrees: f64,
+    /// … of a view at least this much older, seconds (nearer views are the same pass).
+    #[arg(long, default_value_t = 30.0)]
+    pub min_age_s: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The paper's Case Study One: template-id views with wrong templates, noisy odometry, known truth.
+#[derive(Args)]
+pub struct CaseStudyOneArgs {
+    /// Seeds: N (1..=N), A-B, or a,b,c.
+    #[arg(long, default_value = "1-10")]
+    pub seeds: String,
+    /// Probability R that a view is replaced by a wrong template drawn uniformly.
+    #[arg(long, default_value_t = 0.2)]
+    pub wrong_template_rate: f64,
+    /// The benchmark's parameter file ([scenario] and [slam]).
+    #[arg(long, default_value = "params/case-study-one.toml")]
+    pub params: PathBuf,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write a PNG like the paper's Fig. 6 (of the first seed).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+pub fn load_params(path: Option<&std::path::Path>) -> Result<ProgramParams> {
+    match path {
+        Some(p) => ProgramParams::load(p),
+        None => Ok(ProgramParams::default()),
+    }
+}
+
+pub fn parse_autopilot(text: &str) -> Result<AutopilotChoice> {
+    Ok(match text {
+        "auto" => AutopilotChoice::Auto,
+        "ardupilot" | "ardusub" => AutopilotChoice::ArduPilot,
+        "px4" => AutopilotChoice::Px4,
+        other => bail!("--autopilot {other}: expected auto, ardupilot or px4"),
+    })
+}
+
+pub fn parse_detector(text: &str) -> Result<Detector> {
+    Ok(match text {
+        "sift" => Detector::Sift,
+        "orb" => Detector::Orb,
+        other => bail!("--detector {other}: expected sift or orb"),
+    })
+}
+
+pub fn parse_dvl(text: &str) -> Result<(DvlSource, Option<String>)> {
+    if text == "mavlink" {
+        return Ok((DvlSource::Mavlink, None));
+    }
+    match text.strip_prefix("wl:") {
+        Some(addr) if addr.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()) => {
+            Ok((DvlSource::Direct, Some(addr.to_string())))
+        }
+        _ => bail!("--dvl {text}: expected `mavlink` or `wl:HOST:PORT` (Water Linked TCP JSON, port 16171)"),
+    }
+}

@@ -1,0 +1,211 @@
+//! The estimate publisher (MAVLINK.md "Steady state" and "Loop closure"): each SLAM update is kept for
+//! propagation; VISION_POSITION_ESTIMATE goes out at a fixed rate, propagated with the last DVL body velocity and
+//! the latest attitude, `usec` strictly increasing, the covariance encoded for the autopilot, `reset_counter`
+//! incremented (rate-limited) when the estimate jumps, and nothing at all while it is stale or too uncertain.
+
+use mavlink::dialects::ardupilotmega::{MavEstimatorType, MavFrame, MavMessage, MavSeverity, ODOMETRY_DATA};
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use super::encode::{self, Autopilot};
+use super::{us, Companion, Level, Published, US};
+use crate::core::MapEvent;
+
+/// What the last SLAM update said, for propagation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct LastUpdate {
+    t_us: u64,
+    map_from_odom: Isometry3<f64>,
+    odom_from_body: Isometry3<f64>,
+    position_sigma_m: f64,
+    yaw_sigma_rad: f64,
+}
+
+impl Companion {
+    pub(super) fn step(&mut self, odometry: crate::core::OdometryInput) {
+        let out = match self.slam.step(&odometry) {
+            Ok(out) => out,
+            Err(e) => {
+                self.stats.core_rejections += 1;
+                tracing::debug!("core refused an input: {e}");
+                return;
+            }
+        };
+        self.stats.steps += 1;
+        if let Some(prev) = self.last_update {
+            self.distance_m += (out.odom_from_body.translation.vector - prev.odom_from_body.translation.vector).norm();
+        }
+        let map_from_odom = out.map_from_body * out.odom_from_body.inverse();
+        // How far the estimate of this pose moved compared with the previous correction: a jump to announce.
+        if let Some(prev) = self.last_update {
+            let before = (prev.map_from_odom * out.odom_from_body).translation.vector;
+            let jump = out.map_from_body.translation.vector - before;
+            if jump.norm() < 1e-3 {
+                self.pending_jump = Vector3::zeros();
+            } else {
+                self.pending_jump += jump;
+            }
+            let threshold = self.params.reset_jump_m.max(self.params.reset_jump_sigmas * prev.position_sigma_m);
+            if self.pending_jump.norm() > threshold {
+                self.reset_wanted = true;
+                self.pending_jump = Vector3::zeros();
+            }
+        }
+        for e in &out.events {
+            if let MapEvent::LoopClosure { from, to, jump_m } = e {
+                self.stats.loop_closures += 1;
+                let text = format!("loop closure: experience {from} recognised as {to}, correction {jump_m:.2} m");
+                self.event(out.t_us, Level::Info, text);
+            }
+        }
+        self.last_update = Some(LastUpdate {
+            t_us: out.t_us,
+            map_from_odom,
+            odom_from_body: out.odom_from_body,
+            position_sigma_m: out.position_sigma_m,
+            yaw_sigma_rad: out.yaw_sigma_rad,
+        });
+        self.steps.push(out);
+    }
+
+    /// The estimate at `t_us`, propagated from the last SLAM update with the last DVL velocity and the latest
+    /// attitude; `Err` says why there is none.
+    pub fn estimate(&self, t_us: u64) -> Result<(Isometry3<f64>, f64, f64), &'static str> {
+        let Some(u) = self.last_update else { return Err("no SLAM update yet") };
+        let dt_s = t_us.saturating_sub(u.t_us) as f64 / US;
+        if dt_s > self.params.max_propagation_s {
+            return Err("stale: no odometry");
+        }
+        let attitude = self
+            .fuser
+            .latest_attitude()
+            .filter(|(t, _)| t.abs_diff(t_us) as f64 / US <= self.params.max_propagation_s)
+            .map_or(u.odom_from_body.rotation, |(_, q)| q);
+        let v_body = self.fuser.last_velocity_body().unwrap_or_else(Vector3::zeros);
+        let position = u.odom_from_body.translation.vector + attitude * v_body * dt_s;
+        let odom_from_body = Isometry3::from_parts(Translation3::from(position), attitude);
+        let pose = u.map_from_odom * odom_from_body;
+        let sigma = u.position_sigma_m + self.params.propagation_sigma_mps * dt_s;
+        if sigma.is_nan() || sigma > self.params.max_position_sigma_m {
+            return Err("too uncertain");
+        }
+        Ok((pose, sigma, u.yaw_sigma_rad))
+    }
+
+    fn output_period_us(&self) -> u64 {
+        let hz = match self.autopilot_kind() {
+            Autopilot::Px4 => self.params.output_rate_hz.max(self.params.px4_min_output_rate_hz),
+            Autopilot::ArduPilot => self.params.output_rate_hz,
+        };
+        us(1.0 / hz)
+    }
+
+    /// Publishes the estimate when one is due.
+    pub(super) fn publish_due(&mut self, t_us: u64) {
+        if t_us >= self.next_output_us {
+            let period = self.output_period_us();
+            self.next_output_us = if self.next_output_us == 0 || t_us >= self.next_output_us + period {
+                t_us + period
+            } else {
+                self.next_output_us + period
+            };
+            self.publish(t_us);
+        }
+    }
+
+    fn publish(&mut self, t_us: u64) {
+        let (pose, sigma, yaw_sigma) = match self.estimate(t_us) {
+            Ok(e) => e,
+            Err(reason) => {
+                if self.sending {
+                    self.sending = false;
+                    self.stats.output_stops += 1;
+                    self.event(t_us, Level::Warning, format!("estimate {reason}: stopped sending"));
+                    self.status_text(MavSeverity::MAV_SEVERITY_WARNING, "Hippo3D lost: not sending");
+                }
+                return;
+            }
+        };
+        if t_us <= self.last_usec {
+            return;
+        }
+        if !self.sending {
+            self.sending = true;
+            if self.ever_sent {
+                self.reset_wanted = true; // resume with reset_counter + 1
+                self.event(t_us, Level::Info, "estimate valid again: sending".into());
+                self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Hippo3D relocalised");
+            }
+            self.ever_sent = true;
+        }
+        let min_interval = us(self.params.reset_min_interval_s);
+        if self.reset_wanted && self.last_reset_us.is_none_or(|last| t_us >= last + min_interval) {
+            self.reset_wanted = false;
+            self.reset_counter = self.reset_counter.wrapping_add(1);
+            self.last_reset_us = Some(t_us);
+            self.stats.resets += 1;
+            let text = format!("estimate jump: reset_counter {}", self.reset_counter);
+            self.event(t_us, Level::Info, text);
+        }
+        let kind = self.autopilot_kind();
+        match encode::vision_position_estimate(t_us, &pose, sigma, yaw_sigma, kind, self.reset_counter) {
+            Ok(message) => self.send(message),
+            Err(e) => {
+                self.event(t_us, Level::Warning, format!("estimate not sent: {e}"));
+                return;
+            }
+        }
+        if self.params.send_odometry {
+            if let Some(message) = self.odometry_message(t_us, &pose, sigma, yaw_sigma, kind) {
+                self.send(message);
+            }
+        }
+        self.last_usec = t_us;
+        self.stats.estimates += 1;
+        self.published.push(Published {
+            t_us,
+            map_from_body: pose,
+            position_sigma_m: sigma,
+            reset_counter: self.reset_counter,
+        });
+    }
+
+    fn odometry_message(
+        &self,
+        t_us: u64,
+        pose: &Isometry3<f64>,
+        sigma: f64,
+        yaw_sigma: f64,
+        kind: Autopilot,
+    ) -> Option<MavMessage> {
+        let covariance = encode::covariance(kind, sigma, yaw_sigma).ok()?;
+        let v = self.fuser.last_velocity_body().unwrap_or_else(Vector3::zeros);
+        let velocity_covariance = encode::covariance(kind, self.params.propagation_sigma_mps.max(0.01), 0.05).ok()?;
+        let (t, q) = (pose.translation.vector, pose.rotation);
+        let fields = [t.x, t.y, t.z, q.w, q.i, q.j, q.k, v.x, v.y, v.z];
+        if !fields.iter().all(|f| f.is_finite()) {
+            return None;
+        }
+        let quality = (100.0 * (1.0 - sigma / self.params.max_position_sigma_m)).clamp(1.0, 100.0) as i8;
+        Some(MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: t_us,
+            x: t.x as f32,
+            y: t.y as f32,
+            z: t.z as f32,
+            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            vx: v.x as f32,
+            vy: v.y as f32,
+            vz: v.z as f32,
+            // Not estimated; the autopilots take body rates from their own gyros (and nothing non-finite is sent).
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: 0.0,
+            pose_covariance: covariance,
+            velocity_covariance,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            reset_counter: self.reset_counter,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
+            quality,
+        }))
+    }
+}
