@@ -1,5 +1,5 @@
-//! The vehicle's camera: a forward-looking pinhole camera pitched down, rendered per pixel by ray casting into the
-//! [`World`], with underwater effects — per-channel attenuation over the light's two-way path, vehicle lights with
+//! The vehicle's camera: a pinhole camera pitched down (forward-looking unless `yaw_deg` turns it), rendered per
+//! pixel by ray casting into the [`World`], with underwater effects — per-channel attenuation over the light's two-way path, vehicle lights with
 //! cosine and inverse-square falloff, a little downwelling daylight, backscatter that veils distant surfaces, and
 //! sensor noise.
 
@@ -25,6 +25,8 @@ pub struct CameraSpec {
     pub rate_hz: f64,
     /// Mounting pitch below the vehicle's forward axis, degrees.
     pub pitch_down_deg: f64,
+    /// Mounting yaw to starboard of the vehicle's forward axis, degrees (90: looking out to the right).
+    pub yaw_deg: f64,
     /// JPEG quality, 1–100.
     pub jpeg_quality: u8,
 }
@@ -38,6 +40,7 @@ impl Default for CameraSpec {
             hfov_deg: 80.0,
             rate_hz: 5.0,
             pitch_down_deg: 35.0,
+            yaw_deg: 0.0,
             jpeg_quality: 90,
         }
     }
@@ -88,7 +91,8 @@ impl Camera {
     /// A camera with its mounting, water and noise seed.
     pub fn new(spec: &CameraSpec, water: &WaterSpec, noise_seed: u64) -> Self {
         let level = Matrix3::new(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
-        let pitch = UnitQuaternion::from_euler_angles(0.0, -spec.pitch_down_deg.to_radians(), 0.0);
+        let pitch =
+            UnitQuaternion::from_euler_angles(0.0, -spec.pitch_down_deg.to_radians(), spec.yaw_deg.to_radians());
         Self {
             spec: spec.clone(),
             water: water.clone(),

@@ -11,8 +11,8 @@ use crate::camera::Camera;
 use crate::world::World;
 
 use crate::scenario::Scenario;
-use crate::sensors::{self, SYSTEM_ID};
-use crate::tlog::TlogWriter;
+use crate::sensors;
+use crate::tlog::{BadCrc, TlogWriter};
 use crate::vehicle::{self, TruthSample};
 
 /// What `generate` wrote.
@@ -24,6 +24,10 @@ pub struct Generated {
     pub truth: PathBuf,
     /// Messages written.
     pub messages: usize,
+    /// Of those, frames written with a wrong checksum (`link_noise.bad_crc_fraction`).
+    pub bad_crc_frames: usize,
+    /// The DVL's lock losses, explicit and random, [start, end] seconds from the dive's start.
+    pub dvl_dropouts: Vec<[f64; 2]>,
     /// Dive duration, seconds.
     pub duration_s: f64,
     /// Camera frames written.
@@ -56,9 +60,17 @@ pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path, options: O
     let tlog_path = out.join("dive.tlog");
     let file = File::create(&tlog_path).with_context(|| format!("creating {}", tlog_path.display()))?;
     let mut tlog = TlogWriter::new(BufWriter::new(file));
+    let mut bad_crc = BadCrc::new(scenario);
+    let mut bad_crc_frames = 0;
     for m in &messages {
-        tlog.write(unix_us(scenario, m.t_s), SYSTEM_ID, m.component, &m.message)
-            .with_context(|| format!("writing {}", tlog_path.display()))?;
+        let mut stamp = unix_us(scenario, m.t_s);
+        if scenario.link_noise.qgc_stamps {
+            stamp -= stamp % 1000; // QGroundControl stamps records with its millisecond clock
+        }
+        tlog.write_with(stamp, m.system, m.component, &m.message, |frame| {
+            bad_crc_frames += usize::from(bad_crc.corrupt(frame));
+        })
+        .with_context(|| format!("writing {}", tlog_path.display()))?;
     }
     tlog.finish().with_context(|| format!("writing {}", tlog_path.display()))?;
     let truth_path = out.join("truth.tum");
@@ -74,6 +86,8 @@ pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path, options: O
         tlog: tlog_path,
         truth: truth_path,
         messages: messages.len(),
+        bad_crc_frames,
+        dvl_dropouts: sensors::dvl_lock_losses(scenario, truth.last().map_or(0.0, |t| t.t_s)),
         duration_s: truth.last().map_or(0.0, |t| t.t_s),
         frames,
         render_ms_per_frame,

@@ -5,10 +5,11 @@
 //! conventions are an independent check of the SLAM's.
 //!
 //! - [`scenario`]: scenario files.
-//! - [`vehicle`]: the kinematic vehicle and its truth.
-//! - [`sensors`]: attitude, DVL, depth, altitude, heartbeat and status messages with their noise and faults.
-//! - [`tlog`]: the .tlog writer.
-//! - [`world`]: the seabed, pipelines and structures.
+//! - [`vehicle`]: the kinematic vehicle (wander, speed variation, held heading) and its truth.
+//! - [`sensors`]: attitude, DVL, depth, altitude, heartbeat and status messages with their noise and faults, and the
+//!   other components' traffic of a real vehicle's link.
+//! - [`tlog`]: the .tlog writer (and its link faults: bad checksums).
+//! - [`world`]: the seabed, pipelines, structures, boulders and quay walls.
 //! - [`camera`]: the ray-cast underwater camera.
 //! - [`generate`]: a recorded dive on disk.
 //! - [`live`]: the live fake ArduSub on a MAVLink link.

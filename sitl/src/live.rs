@@ -124,6 +124,8 @@ pub struct Report {
     pub bad_frames: usize,
     /// Messages sent.
     pub messages_sent: usize,
+    /// Of those, frames sent with a wrong checksum (`link_noise.bad_crc_fraction`).
+    pub bad_crc_frames_sent: usize,
     /// Camera frames written.
     pub frames_written: usize,
 }
@@ -307,6 +309,7 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     let mut dead_reckoning = DeadReckoning::default();
     let mut next_timesync_s = 1.0;
     let mut timesync_sent: Vec<i64> = Vec::new();
+    let mut bad_crc = crate::tlog::BadCrc::new(scenario);
     loop {
         let now = started.elapsed().as_secs_f64();
         if now > end_s {
@@ -333,14 +336,18 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
             let ts1 = (now * 1e9) as i64;
             timesync_sent.push(ts1);
             report.timesync_requests += 1;
-            out.push((1, MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1, target_system: 0, target_component: 0 })));
+            out.push((
+                SYSTEM_ID,
+                1,
+                MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1, target_system: 0, target_component: 0 }),
+            ));
         }
         for m in streams.emit_until(now) {
             if let (Some(w), MavMessage::VISION_POSITION_DELTA(d)) = (&mut wl, &m.message) {
                 let i = ((m.t_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
                 w.velocity_report(scenario, m.t_s, d, scenario.seabed_depth_m - truth[i].position_ned.z, true);
             }
-            out.push((m.component, m.message));
+            out.push((m.system, m.component, m.message));
         }
         if let Some(w) = &mut wl {
             w.service();
@@ -349,7 +356,7 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
             let altitude = scenario.seabed_depth_m - truth[i].position_ned.z;
             if now >= next_wl_invalid_s {
                 next_wl_invalid_s = now + 1.0 / scenario.sensors.dvl.rate_hz;
-                if streams.dvl_off || !crate::sensors::dvl_locked(scenario, now, altitude) {
+                if streams.dvl_off || !streams.dvl_locked(now, altitude) {
                     w.velocity_report(scenario, now, &Default::default(), altitude, false);
                 }
             }
@@ -390,16 +397,20 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
             }
         }
         if !dropped {
-            for (component, message) in out {
+            for (system, component, message) in out {
                 let header = MavHeader {
-                    system_id: SYSTEM_ID.into(),
+                    system_id: system.into(),
                     component_id: component,
                     sequence: sequence[component as usize],
                 };
                 sequence[component as usize] = sequence[component as usize].wrapping_add(1);
-                dead_reckoning.on_sent(&message);
                 let mut frame = Vec::with_capacity(280);
                 if mavlink::write_v2_msg(&mut frame, header, &message).is_ok() {
+                    if bad_crc.corrupt(&mut frame) {
+                        report.bad_crc_frames_sent += 1;
+                    } else {
+                        dead_reckoning.on_sent(&message);
+                    }
                     socket.send(&frame);
                     report.messages_sent += 1;
                 }
@@ -451,7 +462,7 @@ fn handle(
     message: &MavMessage,
     now: f64,
     streams: &mut Streams,
-    out: &mut Vec<(u8, MavMessage)>,
+    out: &mut Vec<(u8, u8, MavMessage)>,
     origin_set: &mut bool,
     report: &mut Report,
     est: &mut Estimates,
@@ -486,6 +497,7 @@ fn handle(
                     report.intervals_set.push((c.param1 as u32, c.param2));
                 }
                 out.push((
+                    SYSTEM_ID,
                     1,
                     ack(c.command, if ok { MavResult::MAV_RESULT_ACCEPTED } else { MavResult::MAV_RESULT_FAILED }),
                 ));
@@ -501,26 +513,26 @@ fn handle(
                 } else {
                     MavResult::MAV_RESULT_UNSUPPORTED
                 };
-                out.push((1, ack(c.command, result)));
+                out.push((SYSTEM_ID, 1, ack(c.command, result)));
                 if id == 49 && *origin_set {
-                    out.push((1, origin_message(0, 0, 0)));
+                    out.push((SYSTEM_ID, 1, origin_message(0, 0, 0)));
                 }
             }
-            _ => out.push((1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED))),
+            _ => out.push((SYSTEM_ID, 1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED))),
         },
         MavMessage::COMMAND_INT(c) => {
             if c.command == MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN {
                 if *origin_set {
                     report.origin_refusals += 1;
-                    out.push((1, ack(c.command, MavResult::MAV_RESULT_DENIED)));
+                    out.push((SYSTEM_ID, 1, ack(c.command, MavResult::MAV_RESULT_DENIED)));
                 } else {
                     *origin_set = true;
                     report.origin_sets += 1;
-                    out.push((1, ack(c.command, MavResult::MAV_RESULT_ACCEPTED)));
-                    out.push((1, origin_message(c.x, c.y, (c.z * 1000.0) as i32)));
+                    out.push((SYSTEM_ID, 1, ack(c.command, MavResult::MAV_RESULT_ACCEPTED)));
+                    out.push((SYSTEM_ID, 1, origin_message(c.x, c.y, (c.z * 1000.0) as i32)));
                 }
             } else {
-                out.push((1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED)));
+                out.push((SYSTEM_ID, 1, ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED)));
             }
         }
         MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => {
@@ -529,7 +541,7 @@ fn handle(
             } else {
                 *origin_set = true;
                 report.origin_sets += 1;
-                out.push((1, origin_message(o.latitude, o.longitude, o.altitude)));
+                out.push((SYSTEM_ID, 1, origin_message(o.latitude, o.longitude, o.altitude)));
             }
         }
         MavMessage::TIMESYNC(t) if t.tc1 != 0 && est.timesync_sent.contains(&t.ts1) => {
@@ -538,6 +550,7 @@ fn handle(
         MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
             report.timesyncs_answered += 1;
             out.push((
+                SYSTEM_ID,
                 1,
                 MavMessage::TIMESYNC(TIMESYNC_DATA {
                     tc1: (now * 1e9) as i64,

@@ -31,6 +31,13 @@ enum Command {
         /// Skip the camera frames (MAVLink and truth only).
         #[arg(long)]
         no_frames: bool,
+        /// Replace the scenario's `seed` (sensor noise, faults, path randomness) and, unless --world-seed is given,
+        /// its `world.seed`; the seeds used are written into DIR/scenario.toml.
+        #[arg(long, value_name = "N")]
+        seed: Option<u64>,
+        /// Replace only the world's seed (the site's look: texture, rocks, boulders).
+        #[arg(long, value_name = "M")]
+        world_seed: Option<u64>,
     },
     /// A live fake ArduSub on a MAVLink link, in real time; prints (and writes) a report at the end.
     Vehicle {
@@ -64,26 +71,42 @@ enum Command {
         /// Fault: send a malformed frame every S seconds.
         #[arg(long, value_name = "S")]
         malformed_every: Option<f64>,
+        /// Replace the scenario's `seed` (and `world.seed`, unless --world-seed is given).
+        #[arg(long, value_name = "N")]
+        seed: Option<u64>,
+        /// Replace only the world's seed.
+        #[arg(long, value_name = "M")]
+        world_seed: Option<u64>,
     },
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Generate { scenario, out, no_frames } => {
+        Command::Generate { scenario, out, no_frames, seed, world_seed } => {
             let text = std::fs::read_to_string(&scenario).with_context(|| format!("reading {}", scenario.display()))?;
-            let parsed = Scenario::from_toml(&text).with_context(|| format!("{}", scenario.display()))?;
+            let (parsed, text) =
+                Scenario::with_seeds(&text, seed, world_seed).with_context(|| format!("{}", scenario.display()))?;
             let options = Options { frames: !no_frames, progress: std::io::stderr().is_terminal() };
             let g = generate(&parsed, &text, &out, options)?;
+            let losses = g.dvl_dropouts.iter().fold(0.0, |sum, d| sum + d[1] - d[0]);
             println!(
-                "{}: {:.0} s dive, {} messages → {}, truth → {}, {} frames ({:.1} ms/frame to render)",
+                "{} (seed {}, world seed {}): {:.0} s dive, {} messages → {}, truth → {}, {} frames ({:.1} ms/frame to \
+                 render), {} DVL lock losses ({:.0} s)",
                 parsed.name,
+                parsed.seed,
+                parsed.world.seed,
                 g.duration_s,
                 g.messages,
                 g.tlog.display(),
                 g.truth.display(),
                 g.frames,
-                g.render_ms_per_frame
+                g.render_ms_per_frame,
+                g.dvl_dropouts.len(),
+                losses
             );
+            if g.bad_crc_frames > 0 {
+                println!("{} frames written with a bad checksum", g.bad_crc_frames);
+            }
             Ok(())
         }
         Command::Vehicle {
@@ -97,8 +120,12 @@ fn main() -> Result<()> {
             stop_dvl_at,
             reboot_at,
             malformed_every,
+            seed,
+            world_seed,
         } => {
-            let parsed = Scenario::load(&scenario)?;
+            let text = std::fs::read_to_string(&scenario).with_context(|| format!("reading {}", scenario.display()))?;
+            let (parsed, _) =
+                Scenario::with_seeds(&text, seed, world_seed).with_context(|| format!("{}", scenario.display()))?;
             let link = Link::parse(&link)?;
             let drop_link = drop_link
                 .map(|d| -> Result<(f64, f64)> {

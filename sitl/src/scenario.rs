@@ -44,7 +44,8 @@ pub enum ScenarioError {
 pub struct Scenario {
     /// Name, for reports.
     pub name: String,
-    /// Seed of every random process (sensor noise, faults).
+    /// Seed of every random process (sensor noise, faults, the path's wander and speed, the random DVL lock losses).
+    /// `hippo3d-sitl generate --seed N` replaces it (and `world.seed`, unless `--world-seed` is given).
     pub seed: u64,
     /// The path the vehicle follows.
     pub path: PathSpec,
@@ -65,6 +66,9 @@ pub struct Scenario {
     /// Water and lights.
     #[serde(default)]
     pub water: WaterSpec,
+    /// Other traffic on a real vehicle's link and the quirks of a GCS's log (all off by default).
+    #[serde(default)]
+    pub link_noise: LinkNoiseSpec,
 }
 
 /// The path: waypoints flown in order, `laps` times.
@@ -88,6 +92,25 @@ pub struct PathSpec {
     /// A waypoint is reached within this horizontal distance, metres.
     #[serde(default = "default_acceptance")]
     pub acceptance_radius_m: f64,
+    /// Lap-to-lap wander: every waypoint after the start is moved, on every lap independently, by a random
+    /// horizontal offset with this σ on each of the along-track and cross-track axes, metres (0: exact waypoints).
+    #[serde(default)]
+    pub wander_m: f64,
+    /// Speed variation: the cruise speed is multiplied by 1 + `speed_variation` · n(t), n a slowly varying random
+    /// process of σ 1 (clamped so the factor stays in [0.5, 1.5]); a fraction (0: constant speed).
+    #[serde(default)]
+    pub speed_variation: f64,
+    /// Correlation time of that variation, seconds.
+    #[serde(default = "default_speed_variation_period")]
+    pub speed_variation_period_s: f64,
+    /// Hold this heading, degrees from north, for the whole dive and move sideways or backwards as needed (an ROV
+    /// facing a wall and strafing along it). Unset: the vehicle turns to face the next waypoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading_deg: Option<f64>,
+}
+
+fn default_speed_variation_period() -> f64 {
+    60.0
 }
 
 fn one() -> usize {
@@ -142,7 +165,7 @@ pub struct SensorSpec {
     pub attitude: AttitudeSpec,
     /// The DVL as VISION_POSITION_DELTA.
     pub dvl: DvlSpec,
-    /// The pressure sensor as SCALED_PRESSURE2.
+    /// The pressure sensor as SCALED_PRESSURE2 (or another instance).
     pub depth: DepthSpec,
     /// The altimeter as DISTANCE_SENSOR.
     pub altitude: AltitudeSpec,
@@ -160,6 +183,9 @@ pub struct AttitudeSpec {
     pub yaw_drift_rad_per_sqrt_s: f64,
     /// A constant drift of the heading, radians per second (a gyro-integrated heading without a usable compass).
     pub yaw_rate_bias_radps: f64,
+    /// σ of a further constant heading drift drawn once from the seed, radians per second (0: none), so that
+    /// dives of other seeds drift differently.
+    pub yaw_rate_bias_sigma_radps: f64,
     /// Also send ATTITUDE_QUATERNION.
     pub quaternion: bool,
 }
@@ -171,6 +197,7 @@ impl Default for AttitudeSpec {
             noise_rad: 0.002,
             yaw_drift_rad_per_sqrt_s: 0.0005,
             yaw_rate_bias_radps: 0.0,
+            yaw_rate_bias_sigma_radps: 0.0,
             quaternion: false,
         }
     }
@@ -186,6 +213,8 @@ pub struct DvlSpec {
     pub noise_mps: f64,
     /// Scale error (measured = (1 + scale) · true).
     pub scale_error: f64,
+    /// σ of a further scale error drawn once from the seed (0: none).
+    pub scale_error_sigma: f64,
     /// Constant body-frame bias, metres per second [forward, right, down].
     pub bias_mps: [f64; 3],
     /// Bottom lock is held between these altitudes, metres.
@@ -194,6 +223,9 @@ pub struct DvlSpec {
     pub max_altitude_m: f64,
     /// Intervals [start, end] in seconds from the dive start with no DVL output (lost lock).
     pub dropouts_s: Vec<[f64; 2]>,
+    /// Bottom-lock losses at random times drawn from the seed, besides `dropouts_s` (unset: none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub random_dropouts: Option<RandomDropouts>,
     /// Reported confidence while locked, percent.
     pub confidence: f64,
 }
@@ -204,13 +236,37 @@ impl Default for DvlSpec {
             rate_hz: 5.0,
             noise_mps: 0.01,
             scale_error: 0.005,
+            scale_error_sigma: 0.0,
             bias_mps: [0.002, -0.001, 0.0],
             min_altitude_m: 0.3,
             max_altitude_m: 50.0,
             dropouts_s: Vec::new(),
+            random_dropouts: None,
             confidence: 95.0,
         }
     }
+}
+
+/// Random bottom-lock losses (`sensors.dvl.random_dropouts`): the first starts at a uniform time in
+/// [`after_s`, `after_s` + `every_s`], each next one `every_s` · U(0.5, 1.5) after the previous one's start; each
+/// lasts U(`min_s`, `max_s`). While lock is lost the DVL sends nothing, and its first delta after the loss covers
+/// only its last ping interval (the motion during the loss is never reported), as the Water Linked driver does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomDropouts {
+    /// Mean time between the starts of two losses, seconds (at least 2 · `max_s`).
+    pub every_s: f64,
+    /// Shortest loss, seconds.
+    pub min_s: f64,
+    /// Longest loss, seconds.
+    pub max_s: f64,
+    /// No loss starts before this time from the dive start, seconds.
+    #[serde(default = "default_dropouts_after")]
+    pub after_s: f64,
+}
+
+fn default_dropouts_after() -> f64 {
+    30.0
 }
 
 /// A Bar30-like pressure sensor.
@@ -219,6 +275,20 @@ impl Default for DvlSpec {
 pub struct DepthSpec {
     /// Hertz.
     pub rate_hz: f64,
+    /// Which SCALED_PRESSURE message carries it: 1 (SCALED_PRESSURE, the autopilot's first barometer, as on a
+    /// BlueROV2 whose external sensor is the first), 2 (SCALED_PRESSURE2, the usual BlueROV2 set-up) or 3
+    /// (SCALED_PRESSURE3).
+    pub instance: u8,
+    /// Also send the enclosure's own barometer (the autopilot board's, inside the dry hull: about constant) on this
+    /// instance (1, 2 or 3; not `instance`). Unset: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub enclosure_instance: Option<u8>,
+    /// The enclosure's pressure, hectopascals.
+    pub enclosure_pressure_hpa: f64,
+    /// σ of its noise, hectopascals.
+    pub enclosure_noise_hpa: f64,
+    /// Its temperature (the electronics warm it), °C.
+    pub enclosure_temperature_c: f64,
     /// σ of white noise, hectopascals.
     pub noise_hpa: f64,
     /// Pressure at the surface, hectopascals.
@@ -233,6 +303,11 @@ impl Default for DepthSpec {
     fn default() -> Self {
         Self {
             rate_hz: 10.0,
+            instance: 2,
+            enclosure_instance: None,
+            enclosure_pressure_hpa: 1000.0,
+            enclosure_noise_hpa: 0.05,
+            enclosure_temperature_c: 31.0,
             noise_hpa: 0.2,
             surface_pressure_hpa: 1013.25,
             water_density_kgpm3: 1025.0,
@@ -259,6 +334,25 @@ impl Default for AltitudeSpec {
     }
 }
 
+/// What else a real vehicle's link carries, and how a GCS records it (`[link_noise]`). All off by default.
+/// The ids: a GCS is system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER, as QGroundControl); the camera manager
+/// on BlueOS is system 1, component 100 (MAV_COMP_ID_CAMERA); BlueOS itself is system 1, component 194
+/// (MAV_COMP_ID_ONBOARD_COMPUTER2; 191 is the DVL driver's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkNoiseSpec {
+    /// HEARTBEAT from the GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID) at 1 Hz.
+    pub gcs_heartbeat: bool,
+    /// HEARTBEAT from the camera (MAV_TYPE_CAMERA) at 1 Hz.
+    pub camera_heartbeat: bool,
+    /// HEARTBEAT from BlueOS (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz.
+    pub blueos_heartbeat: bool,
+    /// Fraction of frames written (or sent, live) with a wrong checksum, drawn from the seed; 0 ..= 0.5.
+    pub bad_crc_fraction: f64,
+    /// Record stamps as QGroundControl writes them: UNIX time truncated to the millisecond (µs field, ms resolution).
+    pub qgc_stamps: bool,
+}
+
 impl Scenario {
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
@@ -276,6 +370,38 @@ impl Scenario {
             .map_err(|e| ScenarioError::Parse { path: "scenario".into(), message: e.to_string() })?;
         scenario.validate()?;
         Ok(scenario)
+    }
+
+    /// Parses scenario text and applies seed overrides: `seed` replaces the scenario's `seed` and, unless
+    /// `world_seed` is given, `world.seed` too; `world_seed` replaces only `world.seed`. Returns the scenario and
+    /// its text with the seeds actually used written in (the text unchanged without overrides), so that the text
+    /// regenerates the same dive.
+    pub fn with_seeds(text: &str, seed: Option<u64>, world_seed: Option<u64>) -> Result<(Self, String), ScenarioError> {
+        let mut scenario = Self::from_toml(text)?;
+        if seed.is_none() && world_seed.is_none() {
+            return Ok((scenario, text.to_string()));
+        }
+        let file_seeds = (scenario.seed, scenario.world.seed);
+        scenario.seed = seed.unwrap_or(scenario.seed);
+        scenario.world.seed = world_seed.or(seed).unwrap_or(scenario.world.seed);
+        let edited = edit_seeds(text, scenario.seed, scenario.world.seed, file_seeds);
+        if Self::from_toml(&edited).is_ok_and(|s| s == scenario) {
+            return Ok((scenario, edited));
+        }
+        // A layout the line editor does not know (inline tables, dotted keys): write the whole scenario out.
+        let whole = toml::to_string(&scenario)
+            .map_err(|e| ScenarioError::Parse { path: "scenario".into(), message: e.to_string() })?;
+        let whole = format!(
+            "# `{}` with seed {} and world seed {} (written by hippo3d-sitl)\n{whole}",
+            scenario.name, scenario.seed, scenario.world.seed
+        );
+        match Self::from_toml(&whole) {
+            Ok(s) if s == scenario => Ok((scenario, whole)),
+            _ => Err(ScenarioError::Parse {
+                path: "scenario".into(),
+                message: "cannot write the overridden seeds into the scenario's copy".into(),
+            }),
+        }
     }
 
     /// Checks the values.
@@ -358,6 +484,106 @@ impl Scenario {
         if self.sensors.dvl.dropouts_s.iter().any(|d| !(d[0].is_finite() && d[1].is_finite() && d[0] < d[1])) {
             return bad("sensors.dvl.dropouts_s", "each interval must be [start, end] with start < end");
         }
+        if let Some(r) = &self.sensors.dvl.random_dropouts {
+            if !(positive(r.min_s) && positive(r.max_s) && r.min_s <= r.max_s) {
+                return bad("sensors.dvl.random_dropouts", "needs 0 < min_s <= max_s");
+            }
+            if !(r.every_s.is_finite() && r.every_s >= 2.0 * r.max_s) {
+                return bad("sensors.dvl.random_dropouts", "every_s must be at least 2 · max_s");
+            }
+            if !(r.after_s.is_finite() && r.after_s >= 0.0) {
+                return bad("sensors.dvl.random_dropouts", "after_s must be ≥ 0");
+            }
+        }
+        for (key, v) in [
+            ("path.wander_m", self.path.wander_m),
+            ("path.speed_variation", self.path.speed_variation),
+            ("sensors.attitude.yaw_rate_bias_sigma_radps", self.sensors.attitude.yaw_rate_bias_sigma_radps),
+            ("sensors.dvl.scale_error_sigma", self.sensors.dvl.scale_error_sigma),
+            ("sensors.depth.enclosure_noise_hpa", self.sensors.depth.enclosure_noise_hpa),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, "must be a finite number ≥ 0");
+            }
+        }
+        if self.path.wander_m > 5.0 {
+            return bad("path.wander_m", "must be at most 5 m");
+        }
+        if self.path.speed_variation > 0.5 {
+            return bad("path.speed_variation", "must be at most 0.5");
+        }
+        if !positive(self.path.speed_variation_period_s) {
+            return bad("path.speed_variation_period_s", "must be a finite number > 0");
+        }
+        if self.path.heading_deg.is_some_and(|h| !h.is_finite()) {
+            return bad("path.heading_deg", "must be a finite number");
+        }
+        let d = &self.sensors.depth;
+        if !(1..=3).contains(&d.instance) {
+            return bad("sensors.depth.instance", "must be 1, 2 or 3");
+        }
+        if let Some(e) = d.enclosure_instance {
+            if !(1..=3).contains(&e) || e == d.instance {
+                return bad(
+                    "sensors.depth.enclosure_instance",
+                    "must be 1, 2 or 3 and differ from sensors.depth.instance",
+                );
+            }
+        }
+        if !(self.link_noise.bad_crc_fraction >= 0.0 && self.link_noise.bad_crc_fraction <= 0.5) {
+            return bad("link_noise.bad_crc_fraction", "must be in [0, 0.5]");
+        }
+        self.world.validate().map_err(|(key, reason)| ScenarioError::Invalid { key, reason: reason.to_string() })?;
         Ok(())
     }
+}
+
+/// The scenario text with its top-level `seed` and `[world]`'s `seed` lines replaced (or added), keeping the rest.
+fn edit_seeds(text: &str, seed: u64, world_seed: u64, file_seeds: (u64, u64)) -> String {
+    let mut lines: Vec<String> = Vec::new();
+    let mut table = String::new();
+    let (mut top_done, mut world_done, mut world_header) = (false, false, None);
+    let mut first_header = None;
+    for line in text.lines() {
+        let trimmed = line.trim_start();
+        if trimmed.starts_with('[') {
+            table = trimmed.trim_start_matches('[').split(']').next().unwrap_or("").trim().to_string();
+            first_header.get_or_insert(lines.len());
+            if table == "world" && !trimmed.starts_with("[[") {
+                world_header = Some(lines.len());
+            }
+        }
+        let is_seed = trimmed.strip_prefix("seed").is_some_and(|rest| rest.trim_start().starts_with('='));
+        if is_seed && table.is_empty() && !top_done {
+            top_done = true;
+            lines.push(format!("seed = {seed}  # set by --seed (the scenario file says {})", file_seeds.0));
+            continue;
+        }
+        if is_seed && table == "world" && !world_done {
+            world_done = true;
+            lines.push(format!(
+                "seed = {world_seed}  # set by --seed/--world-seed (the scenario file says {})",
+                file_seeds.1
+            ));
+            continue;
+        }
+        lines.push(line.to_string());
+    }
+    if !top_done {
+        lines.insert(first_header.unwrap_or(lines.len()), format!("seed = {seed}"));
+        world_header = world_header.map(|w| w + 1);
+    }
+    if !world_done {
+        match world_header {
+            Some(at) => lines.insert(at + 1, format!("seed = {world_seed}  # set by --seed/--world-seed")),
+            None => lines.extend([
+                String::new(),
+                "[world]".to_string(),
+                format!("seed = {world_seed}  # set by --seed/--world-seed"),
+            ]),
+        }
+    }
+    let mut out = lines.join("\n");
+    out.push('\n');
+    out
 }

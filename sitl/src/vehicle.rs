@@ -1,9 +1,12 @@
 //! A kinematic ROV flying the scenario's waypoints: turn-rate and vertical-speed limits, slower in sharp turns, and
-//! a slow roll/pitch sway. Truth is sampled at `vehicle.truth_rate_hz`.
+//! a slow roll/pitch sway; optionally holding one heading and strafing, wandering off the waypoints from lap to lap
+//! and varying its speed (both drawn from the seed). Truth is sampled at `vehicle.truth_rate_hz`.
 
 use nalgebra::{UnitQuaternion, Vector3};
+use rand_distr::{Distribution, Normal, StandardNormal};
 
 use crate::scenario::Scenario;
+use crate::sensors::{stream_rng, PATH_STREAM, SPEED_STREAM};
 
 /// The vehicle's true state at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,6 +52,26 @@ pub fn fly(s: &Scenario) -> Vec<TruthSample> {
             targets.push(first);
         }
     }
+    if p.wander_m > 0.0 {
+        // Each target moves by its own offset along and across the leg that reaches it.
+        let mut rng = stream_rng(s.seed, PATH_STREAM);
+        let offset = Normal::new(0.0, p.wander_m).unwrap_or_else(|_| Normal::new(0.0, 0.0).expect("σ 0"));
+        let mut previous = first;
+        for target in &mut targets {
+            let leg = (*target - previous).xy();
+            let along = if leg.norm() > 1e-9 { leg / leg.norm() } else { nalgebra::Vector2::new(1.0, 0.0) };
+            let across = nalgebra::Vector2::new(-along.y, along.x);
+            previous = *target;
+            let shift = along * offset.sample(&mut rng) + across * offset.sample(&mut rng);
+            target.x += shift.x;
+            target.y += shift.y;
+        }
+    }
+    // The slow speed variation: an Ornstein–Uhlenbeck process of σ 1.
+    let mut speed_rng = stream_rng(s.seed, SPEED_STREAM);
+    let decay = (-dt / p.speed_variation_period_s).exp();
+    let mut speed_noise: f64 = if p.speed_variation > 0.0 { StandardNormal.sample(&mut speed_rng) } else { 0.0 };
+    let hold = p.heading_deg.map(f64::to_radians);
     let mut position = first;
     let mut yaw = s.vehicle.start_yaw_rad;
     let mut t = 0.0;
@@ -76,17 +99,34 @@ pub fn fly(s: &Scenario) -> Vec<TruthSample> {
             if horizontal < p.acceptance_radius_m && to.z.abs() < 0.05 || out.len() > limit_steps {
                 break;
             }
+            let speed = if p.speed_variation > 0.0 {
+                let z: f64 = StandardNormal.sample(&mut speed_rng);
+                speed_noise = speed_noise * decay + (1.0 - decay * decay).sqrt() * z;
+                p.speed_mps * (1.0 + p.speed_variation * speed_noise).clamp(0.5, 1.5)
+            } else {
+                p.speed_mps
+            };
             let (mut yaw_rate, mut forward) = (0.0, 0.0);
-            if horizontal >= p.acceptance_radius_m {
+            let mut course = None;
+            if let Some(heading) = hold {
+                // Hold the heading; move straight to the target whatever the heading (slowly while still turning).
+                let err = wrap_pi(heading - yaw);
+                yaw_rate = (err / dt).clamp(-p.max_yaw_rate_radps, p.max_yaw_rate_radps);
+                if horizontal >= p.acceptance_radius_m {
+                    forward = (speed * err.cos().max(0.1)).min(horizontal / dt);
+                    course = Some(to.y.atan2(to.x));
+                }
+            } else if horizontal >= p.acceptance_radius_m {
                 let err = wrap_pi(to.y.atan2(to.x) - yaw);
                 yaw_rate = (err / dt).clamp(-p.max_yaw_rate_radps, p.max_yaw_rate_radps);
-                forward = (p.speed_mps * err.cos().max(0.1)).min(horizontal / dt);
+                forward = (speed * err.cos().max(0.1)).min(horizontal / dt);
             }
             let down = (to.z / dt).clamp(-p.max_vertical_speed_mps, p.max_vertical_speed_mps);
             let q0 = attitude_at(t, yaw);
             let new_yaw = wrap_pi(yaw + yaw_rate * dt);
             let yaw_mid = yaw + 0.5 * yaw_rate * dt;
-            let velocity_ned = Vector3::new(forward * yaw_mid.cos(), forward * yaw_mid.sin(), down);
+            let direction = course.unwrap_or(yaw_mid);
+            let velocity_ned = Vector3::new(forward * direction.cos(), forward * direction.sin(), down);
             position += velocity_ned * dt;
             t += dt;
             yaw = new_yaw;
