@@ -194,16 +194,22 @@ fn estimates_flow_at_the_rate_propagated_smoothly_and_stop_when_stale() {
     let (sigma, _) = decoded_sigmas(Autopilot::ArduPilot, &last.covariance);
     assert!(sigma > 0.2 && sigma < 1.0, "σ {sigma} m");
     assert_eq!(last.reset_counter, 1, "starts at 1");
-    // The DVL stops (bottom lock lost, no messages): estimates continue for max_propagation_s, then stop.
-    let sent = drive(&mut c, 10.0, 13.0, false);
+    // The DVL stops (bottom lock lost, no messages): estimates continue through the bridge (max_propagation_s,
+    // 5 s at 20 Hz), propagated with the last velocity and a growing σ, then stop.
+    let sent = drive(&mut c, 10.0, 17.0, false);
     let stale = estimates(&sent);
-    assert!(!stale.is_empty() && stale.len() <= 21, "{} estimates after the DVL stopped", stale.len());
+    assert!((90..=101).contains(&stale.len()), "{} estimates after the DVL stopped", stale.len());
+    let (first, last_stale) = (stale.first().unwrap(), stale.last().unwrap());
+    assert!(last_stale.x > first.x + 2.0, "propagated through the gap: {} → {}", first.x, last_stale.x);
+    let (s0, _) = decoded_sigmas(Autopilot::ArduPilot, &first.covariance);
+    let (s1, _) = decoded_sigmas(Autopilot::ArduPilot, &last_stale.covariance);
+    assert!(s1 > s0 + 0.3, "σ grows through the gap: {s0} → {s1}");
     assert!(sent
         .iter()
         .any(|(_, m)| matches!(m, MavMessage::STATUSTEXT(s) if s.severity == MavSeverity::MAV_SEVERITY_WARNING)));
     assert_eq!(c.stats.output_stops, 1);
     // It returns: sending resumes with reset_counter + 1.
-    let resumed = estimates(&drive(&mut c, 13.0, 14.0, true));
+    let resumed = estimates(&drive(&mut c, 17.0, 18.0, true));
     assert!(resumed.len() > 15);
     assert_eq!(resumed[0].reset_counter, 2);
 }

@@ -128,7 +128,9 @@ fn tcp_session_with_a_water_linked_dvl_handshake_rates_origin_and_estimates() {
 
 #[test]
 fn udp_session_survives_link_drop_reboot_and_malformed_frames() {
-    let faults = ["--drop-link", "6:4", "--reboot-at", "14", "--malformed-every", "0.5"];
+    // The drop (6 s) is longer than the bridge (companion.max_propagation_s, 5 s): estimates go on through the
+    // first 5 s of it, then stop.
+    let faults = ["--drop-link", "6:6", "--reboot-at", "15", "--malformed-every", "0.5"];
     let s = session("udp", "udpin:127.0.0.1:0", "udpout", &faults, &[]);
     let (v, c) = (&s.vehicle, &s.companion);
     let stats = &c["companion"];
@@ -140,7 +142,7 @@ fn udp_session_survives_link_drop_reboot_and_malformed_frames() {
     for id in [30, 137, 132] {
         assert!(requested(v, id) >= 3, "message {id} requested at start, after the drop and after the reboot: {v}");
     }
-    // Sending stopped while the estimate was stale (no inputs during the drop) and resumed with reset_counter + 1;
+    // Sending stopped once the estimate was stale (no inputs past the bridge) and resumed with reset_counter + 1;
     // the reboot also resets the EKF's position to ours.
     assert!(f(stats, "output_stops") >= 1.0, "{c}");
     assert!(f(v, "reset_counter_changes") >= 2.0, "{v}");
@@ -148,8 +150,8 @@ fn udp_session_survives_link_drop_reboot_and_malformed_frames() {
     assert!(f(c, "bad_frames") >= 10.0, "{c}");
     assert_eq!(f(v, "non_finite_estimates"), 0.0);
     assert_eq!(f(v, "non_increasing_usec"), 0.0);
-    // The 4 s without inputs is bridged with the last DVL velocity; the vehicle's plain sum of the deltas it sent
-    // loses that motion, so the estimate is better than dead reckoning on this run.
+    // The 6 s without inputs is bridged with the last DVL velocity for 5 s; the vehicle's plain sum of the deltas it
+    // sent loses that motion, so the estimate is better than dead reckoning on this run.
     let (rms, dr) = (f(v, "rms_error_m"), f(v, "dead_reckoning_rms_m"));
     eprintln!("udp with faults: rms {rms:.3} m, dead reckoning {dr:.3} m");
     assert!(rms < dr && rms < 0.5, "rms {rms} m vs dead reckoning {dr} m");

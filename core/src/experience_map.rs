@@ -32,20 +32,24 @@ pub struct Experience {
     /// Odometry path length at creation, metres.
     #[serde(default)]
     pub path_m: f64,
+    /// One-sigma position uncertainty of the estimate when it was made, metres.
+    #[serde(default)]
+    pub sigma_m: f64,
     links_out: Vec<usize>,
     links_in: Vec<usize>,
 }
 
-/// How far a loop closure may move the estimate: `sigmas` × (`base_m` + `per_metre` × the odometry path travelled
-/// since the recognised experience was made), the drift dead reckoning can have built up between the two.
+/// How far a loop closure may move the estimate: `sigmas` × √(σ² + σ_e²), σ the estimate's position uncertainty now
+/// and σ_e the recognised experience's when it was made (its own drift from the truth), at least `sigmas` × `base_m`.
+/// A loss of odometry grows σ, so the right correction after it is allowed, and no larger one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClosureGate {
     /// Odometry path length now, metres.
     pub path_m: f64,
+    /// One-sigma position uncertainty of the estimate now, metres.
+    pub sigma_m: f64,
     /// σ floor, metres.
     pub base_m: f64,
-    /// σ growth per metre of path, metres per metre.
-    pub per_metre: f64,
     /// Allowed σ (0: no gate).
     pub sigmas: f64,
 }
@@ -103,6 +107,9 @@ pub struct ExperienceMap {
     /// Odometry path length at the last update, metres.
     #[serde(default)]
     path_m: f64,
+    /// The estimate's position σ at the last update, metres (a new experience keeps it).
+    #[serde(default)]
+    sigma_m: f64,
 }
 
 impl ExperienceMap {
@@ -126,6 +133,7 @@ impl ExperienceMap {
             current: 0,
             correcting: false,
             path_m: 0.0,
+            sigma_m: 0.0,
         };
         map.push_experience(map_from_start, cell, view, t_us);
         map
@@ -173,8 +181,11 @@ impl ExperienceMap {
             wrapped_delta(cell.y, e.cell.y, self.dims[1] as f64) * xy,
             wrapped_delta(cell.z, e.cell.z, self.dims[2] as f64) * z,
         );
+        // The offset is in the packet's axes: rotate it into the experience by the experience's pose-cell yaw (where
+        // the packet put its heading), not by its corrected map yaw.
         let experience_yaw = yaw_of(&e.map_from_experience.rotation);
-        let d_experience = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -experience_yaw) * d_map;
+        let frame_yaw = if self.dims[3] == 1 { experience_yaw } else { e.cell.yaw * yaw_cell };
+        let d_experience = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -frame_yaw) * d_map;
         let dyaw = if self.dims[3] == 1 {
             body_yaw_rad - experience_yaw
         } else {
@@ -196,6 +207,7 @@ impl ExperienceMap {
         gate: ClosureGate,
     ) -> MapChange {
         self.path_m = gate.path_m;
+        self.sigma_m = gate.sigma_m;
         let body_yaw = yaw_of(&(self.experiences[self.current].map_from_experience * current_from_body).rotation);
         let cur = &self.experiences[self.current];
         let d_current = self.cell_distance(cell, cur.cell);
@@ -261,8 +273,8 @@ impl ExperienceMap {
         if gate.sigmas <= 0.0 {
             return true;
         }
-        let path = (gate.path_m - self.experiences[id].path_m).max(0.0);
-        (after - before).norm() <= gate.sigmas * (gate.base_m + gate.per_metre * path)
+        let sigma = gate.sigma_m.hypot(self.experiences[id].sigma_m).max(gate.base_m);
+        (after - before).norm() <= gate.sigmas * sigma
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.
@@ -352,6 +364,7 @@ impl ExperienceMap {
             view,
             t_us,
             path_m: self.path_m,
+            sigma_m: self.sigma_m,
             links_out: Vec::new(),
             links_in: Vec::new(),
         });

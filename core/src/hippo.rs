@@ -38,6 +38,14 @@ pub struct OdometryInput {
     pub ned_from_body: UnitQuaternion<f64>,
     /// Depth below the surface from a pressure sensor, metres (down positive), when there is one.
     pub depth_m: Option<f64>,
+    /// Seconds of this sample's interval whose motion the DVL did not measure but was bridged by holding the last
+    /// body velocity (already in `motion`); grows the position σ by `uncertainty.bridged_mps` per second.
+    #[serde(default)]
+    pub bridged_s: f64,
+    /// Seconds of this sample's interval whose motion is lost (not in `motion`: a gap too long to bridge, refused
+    /// odometry); grows the position σ by `uncertainty.lost_mps` per second.
+    #[serde(default)]
+    pub lost_s: f64,
 }
 
 /// One view observation: which template the camera saw, and how well it matched.
@@ -146,8 +154,9 @@ struct OdometryState {
     position: Vector3<f64>,
     /// Odometry pose (position + yaw) when the current experience became current.
     odom_at_experience: Isometry3<f64>,
-    /// Distance travelled and time since the last loop closure (or the start), metres and µs.
-    distance_since_closure_m: f64,
+    /// Position σ grown since the last loop closure (or the start): horizontal path, time and unmeasured motion,
+    /// metres; and when that closure was, µs.
+    sigma_growth_m: f64,
     closure_t_us: u64,
     /// Odometry path length since the start, metres.
     #[serde(default)]
@@ -279,7 +288,7 @@ impl Hippo3d {
         let mut views = Vec::with_capacity(self.pending_views.len());
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
-            let activation = self.view_cells.observe(view.template, view.score, &mut self.pose_cells);
+            let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             }
@@ -315,15 +324,15 @@ impl Hippo3d {
             depth_m: input.depth_m,
             position,
             odom_at_experience: prev.odom_at_experience,
-            distance_since_closure_m: prev.distance_since_closure_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+            sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
             closure_t_us: prev.closure_t_us,
             path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
         };
         let u = &self.params.uncertainty;
         let gate = ClosureGate {
             path_m: state.path_m,
+            sigma_m: self.position_sigma(&state, input.t_us),
             base_m: u.base_m,
-            per_metre: u.per_metre,
             sigmas: u.max_closure_sigmas,
         };
         let map = self.map.as_mut().expect("the map exists once odometry has started");
@@ -348,7 +357,7 @@ impl Hippo3d {
                         to,
                         jump_m: (after.translation.vector - published_before.translation.vector).norm(),
                     });
-                    state.distance_since_closure_m = 0.0;
+                    state.sigma_growth_m = 0.0;
                     state.closure_t_us = input.t_us;
                 }
             }
@@ -359,11 +368,18 @@ impl Hippo3d {
         Ok(output)
     }
 
-    /// One-sigma position uncertainty: grows with the distance and time since the last loop closure, metres.
-    fn position_sigma(&self, state: &OdometryState, t_us: u64) -> f64 {
+    /// The growth of the position σ over one sample: `per_metre` of the horizontal path (depth comes from the
+    /// pressure sensor and does not drift), `per_second` of the time, and the motion odometry did not measure
+    /// (`bridged_mps` per second bridged, `lost_mps` per second lost), metres.
+    fn sigma_growth(&self, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
-        let elapsed_s = t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
-        (u.base_m + u.per_metre * state.distance_since_closure_m + u.per_second * elapsed_s).min(u.max_m)
+        u.per_metre * horizontal_m + u.per_second * dt_s + u.bridged_mps * input.bridged_s + u.lost_mps * input.lost_s
+    }
+
+    /// One-sigma position uncertainty: the floor plus what has grown since the last loop closure, metres.
+    fn position_sigma(&self, state: &OdometryState, _t_us: u64) -> f64 {
+        let u = &self.params.uncertainty;
+        (u.base_m + state.sigma_growth_m).min(u.max_m)
     }
 
     /// The first sample: the map origin, the anchor experience and the packet's yaw.
@@ -393,7 +409,7 @@ impl Hippo3d {
             depth_m: input.depth_m,
             position: Vector3::zeros(),
             odom_at_experience: odom_now,
-            distance_since_closure_m: 0.0,
+            sigma_growth_m: 0.0,
             closure_t_us: input.t_us,
             path_m: 0.0,
         };

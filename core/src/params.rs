@@ -112,10 +112,12 @@ pub struct ViewCellParams {
     /// Templates created among the most recent this many are not injected (a vehicle that just saw a place
     /// must not be pulled back to it).
     pub recent_templates_skip: usize,
-    /// Familiarity added to a view cell each time it is active; injection is scaled by (1 − familiarity), floored at 0.
+    /// Familiarity added to a view cell each time it is active; injection is scaled by (1 − familiarity).
     pub active_decay: f64,
-    /// Familiarity removed from every view cell per view observation (recovery of a template not seen lately).
-    pub global_decay: f64,
+    /// Familiarity lost per second of data time (a template not seen lately recovers), per second.
+    pub familiarity_decay_per_s: f64,
+    /// Familiarity never exceeds this, in [0, 1): the most familiar place still injects (1 − this) of its weight.
+    pub max_familiarity: f64,
     /// Matches with a score below this are not injected; in [0, 1].
     pub min_score: f64,
 }
@@ -130,7 +132,8 @@ impl Default for ViewCellParams {
             link_min_activity: 0.05,
             recent_templates_skip: 5,
             active_decay: 0.2,
-            global_decay: 0.05,
+            familiarity_decay_per_s: 0.1,
+            max_familiarity: 0.9,
             min_score: 0.0,
         }
     }
@@ -175,23 +178,30 @@ impl Default for ExperienceMapParams {
     }
 }
 
-/// One-sigma position uncertainty of the published pose: base + per metre travelled and per second elapsed since the
-/// last loop closure (or the start).
+/// One-sigma uncertainty of the published pose. The position σ grows with the horizontal path travelled (DVL scale
+/// error and heading drift; depth comes from the pressure sensor and does not drift), with time, and with the motion
+/// that odometry did not measure: a gap bridged by holding the last velocity, or motion lost altogether. A loop
+/// closure starts the growth again from the floor.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct UncertaintyParams {
     /// Floor of the position σ, metres.
     pub base_m: f64,
-    /// Growth of σ per metre travelled, metres per metre.
+    /// Growth of σ per metre of horizontal path, metres per metre.
     pub per_metre: f64,
     /// Growth of σ per second, metres per second.
     pub per_second: f64,
+    /// Growth of σ per second of a DVL gap bridged with the last body velocity (the speed error of that hold),
+    /// metres per second.
+    pub bridged_mps: f64,
+    /// Growth of σ per second of motion lost (a gap too long to bridge, or refused odometry): a plausible speed,
+    /// metres per second.
+    pub lost_mps: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
-    /// A loop closure that would move the estimate by more than this many σ is refused as a false recognition
-    /// (pose cells wrap, so a wrong view match can look like a place one wrap away). The σ here is the drift dead
-    /// reckoning can have built up since the recognised experience was made: `base_m` + `per_metre` × the path
-    /// travelled since; 0 turns the gate off.
+    /// A loop closure moving the estimate by more than this many √(σ² + σ_experience²) is refused as a false
+    /// recognition (pose cells wrap, so a wrong view match can look like a place one wrap away); 0 turns the
+    /// gate off.
     pub max_closure_sigmas: f64,
     /// One-sigma yaw uncertainty floor, radians.
     pub yaw_base_rad: f64,
@@ -205,6 +215,8 @@ impl Default for UncertaintyParams {
             base_m: 0.2,
             per_metre: 0.02,
             per_second: 0.0,
+            bridged_mps: 0.1,
+            lost_mps: 0.5,
             max_m: 50.0,
             max_closure_sigmas: 4.0,
             yaw_base_rad: 0.02,
@@ -283,7 +295,9 @@ impl Params {
         let a = v.link_min_activity;
         check("view_cells.link_min_activity", a, (0.0..1.0).contains(&a), "must be in [0, 1)")?;
         non_negative("view_cells.active_decay", v.active_decay)?;
-        non_negative("view_cells.global_decay", v.global_decay)?;
+        non_negative("view_cells.familiarity_decay_per_s", v.familiarity_decay_per_s)?;
+        let f = v.max_familiarity;
+        check("view_cells.max_familiarity", f, (0.0..1.0).contains(&f), "must be in [0, 1)")?;
         let s = v.min_score;
         check("view_cells.min_score", s, (0.0..=1.0).contains(&s), "must be in [0, 1]")?;
 
@@ -307,6 +321,9 @@ impl Params {
         positive("uncertainty.base_m", u.base_m)?;
         non_negative("uncertainty.per_metre", u.per_metre)?;
         non_negative("uncertainty.per_second", u.per_second)?;
+        non_negative("uncertainty.bridged_mps", u.bridged_mps)?;
+        non_negative("uncertainty.lost_mps", u.lost_mps)?;
+        non_negative("uncertainty.max_closure_sigmas", u.max_closure_sigmas)?;
         check(
             "uncertainty.max_m",
             u.max_m,

@@ -11,9 +11,11 @@
 //! - On each co-activation, Eq. 1: Δβ = k·β·p̂ (p̂ the activity relative to its maximum); then Eqs. 2–3: when
 //!   Σβ ≥ MAX_ENERGY, β is rescaled to sum to MAX_ENERGY.
 //! - Eq. 4: p ← p + s·β, with s the match score times the injection schedule: a template among the most recently
-//!   created ones is not injected, and a template active many times in a row is injected less and less (its
-//!   familiarity grows by `active_decay` per activation and falls by `global_decay` per observation), so a
-//!   stationary vehicle cannot snap the packet.
+//!   created ones is not injected, and a template active many times in a row is injected less (its familiarity
+//!   grows by `active_decay` per activation, is capped at `max_familiarity`, and falls by `familiarity_decay_per_s`
+//!   per second of data time), so a stationary vehicle cannot snap the packet, yet no place goes silent: the most
+//!   familiar template still injects (1 − `max_familiarity`) of its weight, and a template recovers in time, not in
+//!   observations of other places.
 
 use std::collections::BTreeMap;
 
@@ -32,9 +34,9 @@ pub struct ViewCell {
     pub template: TemplateId,
     /// Sparse β^m: (pose-cell flat index, weight), sorted by index.
     links: Vec<(u32, f32)>,
-    /// Familiarity at observation number `familiarity_at`.
+    /// Familiarity at data time `familiarity_at_us`.
     familiarity: f64,
-    familiarity_at: u64,
+    familiarity_at_us: u64,
     /// Number of times this cell has been active.
     pub activations: u64,
 }
@@ -50,9 +52,10 @@ impl ViewCell {
         &self.links
     }
 
-    fn familiarity_now(&self, observation: u64, global_decay: f64) -> f64 {
-        let elapsed = observation.saturating_sub(self.familiarity_at) as f64;
-        (self.familiarity - global_decay * elapsed).max(0.0)
+    /// Familiarity at `t_us`: decayed by `decay_per_s` per second since it was last raised.
+    fn familiarity_at(&self, t_us: u64, decay_per_s: f64) -> f64 {
+        let elapsed_s = t_us.saturating_sub(self.familiarity_at_us) as f64 * 1e-6;
+        (self.familiarity - decay_per_s * elapsed_s).max(0.0)
     }
 }
 
@@ -73,13 +76,12 @@ pub struct ViewCells {
     params: ViewCellParams,
     cells: Vec<ViewCell>,
     by_template: BTreeMap<TemplateId, usize>,
-    observations: u64,
 }
 
 impl ViewCells {
     /// No view cells yet.
     pub fn new(params: &ViewCellParams) -> Self {
-        Self { params: params.clone(), cells: Vec::new(), by_template: BTreeMap::new(), observations: 0 }
+        Self { params: params.clone(), cells: Vec::new(), by_template: BTreeMap::new() }
     }
 
     /// Number of view cells (templates).
@@ -102,12 +104,16 @@ impl ViewCells {
         self.by_template.get(&template).copied()
     }
 
-    /// Activates the cell of `template` (creating it on first sight, linked to the current activity), learns, and
-    /// injects into the pose cells. `score` in [0, 1] is the match strength.
-    pub fn observe(&mut self, template: TemplateId, score: f64, pose_cells: &mut PoseCells) -> ViewActivation {
+    /// Activates the cell of `template` at data time `t_us` (creating it on first sight, linked to the current
+    /// activity), learns, and injects into the pose cells. `score` in [0, 1] is the match strength.
+    pub fn observe(
+        &mut self,
+        template: TemplateId,
+        score: f64,
+        t_us: u64,
+        pose_cells: &mut PoseCells,
+    ) -> ViewActivation {
         let p = &self.params;
-        self.observations += 1;
-        let now = self.observations;
         let score = if score.is_finite() { score.clamp(0.0, 1.0) } else { 0.0 };
 
         let Some(&index) = self.by_template.get(&template) else {
@@ -122,8 +128,8 @@ impl ViewCells {
             self.cells.push(ViewCell {
                 template,
                 links,
-                familiarity: p.active_decay,
-                familiarity_at: now,
+                familiarity: p.active_decay.min(p.max_familiarity),
+                familiarity_at_us: t_us,
                 activations: 1,
             });
             self.by_template.insert(template, index);
@@ -152,10 +158,10 @@ impl ViewCells {
         }
 
         // Eq. 4 with the injection schedule.
-        let familiarity = cell.familiarity_now(now, p.global_decay);
+        let familiarity = cell.familiarity_at(t_us, p.familiarity_decay_per_s);
         let schedule = (1.0 - familiarity).max(0.0);
-        cell.familiarity = familiarity + p.active_decay;
-        cell.familiarity_at = now;
+        cell.familiarity = (familiarity + p.active_decay).min(p.max_familiarity);
+        cell.familiarity_at_us = cell.familiarity_at_us.max(t_us);
         let injection_scale = if recent || score < p.min_score { 0.0 } else { schedule * score };
         if injection_scale > 0.0 {
             pose_cells.inject(&cell.links, injection_scale as f32);

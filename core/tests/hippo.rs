@@ -24,6 +24,8 @@ fn inputs(seed: u64) -> Vec<(OdometryInput, Option<ViewInput>)> {
                 motion: BodyMotion::Velocity(Vector3::new(speed + rng.gen_range(-0.04..0.04), 0.0, 0.0)),
                 ned_from_body: UnitQuaternion::from_euler_angles(0.02, -0.03, yaw),
                 depth_m: Some(3.0 + 0.001 * i as f64),
+                bridged_s: 0.0,
+                lost_s: 0.0,
             };
             let view = (i % 2 == 0).then(|| {
                 let place = ((pos.x / 1.5).floor() as i64 * 1000 + (pos.y / 1.5).floor() as i64) as u64;

@@ -25,8 +25,8 @@ pub struct InputParams {
     pub min_dvl_confidence: f64,
     /// Speeds above this are refused as absurd, metres per second.
     pub max_speed_mps: f64,
-    /// A DVL gap (bottom lock lost: no message at all) up to this long is bridged by holding the last body velocity;
-    /// longer gaps are not, seconds.
+    /// A DVL gap (bottom lock lost, or deltas refused: no usable message) is bridged by holding the last body velocity
+    /// for up to this long; the motion of the rest of a longer gap is lost (and the core's σ grows by it), seconds.
     pub max_dvl_gap_bridge_s: f64,
 }
 
@@ -166,22 +166,36 @@ impl InputFuser {
         }
         let depth_m =
             self.depth.filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s).map(|(_, d)| d);
-        // After a loss of bottom lock the first delta covers only the DVL's last ping: the motion during the gap is
-        // in no message. Bridge a short gap with the last body velocity rather than assume a stop.
+        // After a loss of bottom lock (or refused deltas) the first delta covers only the DVL's last ping: the
+        // motion during the gap is in no message. Bridge the gap with the last body velocity, up to
+        // `max_dvl_gap_bridge_s`, rather than assume a stop; the rest of a longer gap is lost. The core grows its
+        // uncertainty by both.
         let mut bridged = delta;
-        if let (Some(prev), Some(v)) = (self.last_odometry_us, self.last_velocity_body) {
+        let (mut bridged_s, mut lost_s) = (0.0, 0.0);
+        if let Some(prev) = self.last_odometry_us {
             let gap_s = (t_us - prev) as f64 * 1e-6 - dt_s;
-            if gap_s > 0.5 * dt_s && gap_s <= self.params.max_dvl_gap_bridge_s {
-                bridged += v * gap_s;
+            if gap_s > 0.5 * dt_s {
+                let v = self.last_velocity_body.unwrap_or_else(Vector3::zeros);
+                bridged_s = gap_s.min(self.params.max_dvl_gap_bridge_s);
+                lost_s = gap_s - bridged_s;
+                bridged += v * bridged_s;
                 self.gaps_bridged += 1;
-                self.bridged_s += gap_s;
-            } else if gap_s > self.params.max_dvl_gap_bridge_s {
-                *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
+                self.bridged_s += bridged_s;
+                if lost_s > 0.0 {
+                    *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
+                }
             }
         }
         self.last_velocity_body = Some(delta / dt_s);
         self.last_odometry_us = Some(t_us);
-        Some(OdometryInput { t_us, motion: BodyMotion::Delta(bridged), ned_from_body: attitude, depth_m })
+        Some(OdometryInput {
+            t_us,
+            motion: BodyMotion::Delta(bridged),
+            ned_from_body: attitude,
+            depth_m,
+            bridged_s,
+            lost_s,
+        })
     }
 
     /// The last DVL body velocity (FRD, m/s), for propagating the pose between odometry samples.

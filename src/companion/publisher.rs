@@ -10,6 +10,9 @@ use super::encode::{self, Autopilot};
 use super::{us, Companion, Level, Published, US};
 use crate::core::MapEvent;
 
+/// The latest attitude propagates the estimate while it is at most this old, seconds (else the last SLAM update's).
+const MAX_ATTITUDE_AGE_S: f64 = 1.0;
+
 /// What the last SLAM update said, for propagation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct LastUpdate {
@@ -55,6 +58,11 @@ impl Companion {
                 self.stats.loop_closures += 1;
                 let text = format!("loop closure: experience {from} recognised as {to}, correction {jump_m:.2} m");
                 self.event(out.t_us, Level::Info, text);
+                if *jump_m >= self.params.reset_jump_m {
+                    // Only a closure that moved the estimate is a relocalisation worth telling the pilot.
+                    let text = format!("Hippo3D relocalised ({jump_m:.1} m)");
+                    self.status_text(MavSeverity::MAV_SEVERITY_INFO, &text);
+                }
             }
         }
         self.last_update = Some(LastUpdate {
@@ -78,7 +86,7 @@ impl Companion {
         let attitude = self
             .fuser
             .latest_attitude()
-            .filter(|(t, _)| t.abs_diff(t_us) as f64 / US <= self.params.max_propagation_s)
+            .filter(|(t, _)| t.abs_diff(t_us) as f64 / US <= MAX_ATTITUDE_AGE_S)
             .map_or(u.odom_from_body.rotation, |(_, q)| q);
         let v_body = self.fuser.last_velocity_body().unwrap_or_else(Vector3::zeros);
         let position = u.odom_from_body.translation.vector + attitude * v_body * dt_s;
@@ -133,7 +141,7 @@ impl Companion {
             if self.ever_sent {
                 self.reset_wanted = true; // resume with reset_counter + 1
                 self.event(t_us, Level::Info, "estimate valid again: sending".into());
-                self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Hippo3D relocalised");
+                self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Hippo3D sending again");
             }
             self.ever_sent = true;
         }

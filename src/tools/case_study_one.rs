@@ -280,6 +280,8 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
             motion: BodyMotion::Velocity(v),
             ned_from_body: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), gyro_yaw),
             depth_m: None,
+            bridged_s: 0.0,
+            lost_s: 0.0,
         })?;
         for e in &out.events {
             if let MapEvent::LoopClosure { .. } = e {
