@@ -331,7 +331,7 @@ impl Hippo3d {
         let u = &self.params.uncertainty;
         let gate = ClosureGate {
             path_m: state.path_m,
-            sigma_m: self.position_sigma(&state, input.t_us),
+            sigma_m: self.position_sigma(&state),
             base_m: u.base_m,
             sigmas: u.max_closure_sigmas,
         };
@@ -377,7 +377,7 @@ impl Hippo3d {
     }
 
     /// One-sigma position uncertainty: the floor plus what has grown since the last loop closure, metres.
-    fn position_sigma(&self, state: &OdometryState, _t_us: u64) -> f64 {
+    fn position_sigma(&self, state: &OdometryState) -> f64 {
         let u = &self.params.uncertainty;
         (u.base_m + state.sigma_growth_m).min(u.max_m)
     }
@@ -442,7 +442,7 @@ impl Hippo3d {
         let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
         let u = &self.params.uncertainty;
         let elapsed_s = input.t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
-        let position_sigma_m = self.position_sigma(state, input.t_us);
+        let position_sigma_m = self.position_sigma(state);
         let yaw_sigma_rad = (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
         StepOutput {
             t_us: input.t_us,
