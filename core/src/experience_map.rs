@@ -170,9 +170,10 @@ impl ExperienceMap {
     }
 
     /// The body's pose relative to experience `id` when the vehicle recognises it: the wrapped pose-cell offset of
-    /// `cell` from the experience's centre, in metres and radians, in the experience's frame. The pose-cell axes are
-    /// the map's (the packet starts at the attitude's yaw and integrates the same odometry); with a single yaw cell
-    /// the network holds no heading, and the heading stays `body_yaw_rad`, the yaw published so far.
+    /// `cell` from the experience's centre, in metres and radians, in the experience's frame. The offset is in the
+    /// packet's axes, so it is rotated into the experience by the experience's pose-cell yaw, not by its corrected map
+    /// yaw; with a single yaw cell the network holds no heading, the map yaw is used, and the heading stays
+    /// `body_yaw_rad`, the yaw published so far.
     pub fn body_in_experience(&self, id: usize, cell: CellCoord, body_yaw_rad: f64) -> Isometry3<f64> {
         let e = &self.experiences[id];
         let [xy, z, yaw_cell] = self.cell_size;

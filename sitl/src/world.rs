@@ -885,30 +885,9 @@ impl World {
                 let centre = Vector3::new(st.at[0], st.at[1], base - 0.75);
                 let lo = to_local(o - centre);
                 let ld = to_local(d);
-                let half = Vector3::new(1.5, 1.0, 0.75);
-                let (mut t0, mut t1, mut axis) = (0.0f64, f64::INFINITY, 0);
-                for k in 0..3 {
-                    if ld[k].abs() < 1e-12 {
-                        if lo[k].abs() > half[k] {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let (mut a, mut b) = ((-half[k] - lo[k]) / ld[k], (half[k] - lo[k]) / ld[k]);
-                    if a > b {
-                        std::mem::swap(&mut a, &mut b);
-                    }
-                    if a > t0 {
-                        t0 = a;
-                        axis = k;
-                    }
-                    t1 = t1.min(b);
-                    if t0 > t1 {
-                        return None;
-                    }
-                }
+                let (t0, axis, sign) = ray_box(lo, ld, Vector3::new(1.5, 1.0, 0.75))?;
                 let mut n_local = Vector3::zeros();
-                n_local[axis] = -ld[axis].signum();
+                n_local[axis] = sign;
                 let normal = Vector3::new(c * n_local.x - s * n_local.y, s * n_local.x + c * n_local.y, n_local.z);
                 let q = lo + ld * t0;
                 let frame = (q.x * 2.0).rem_euclid(1.0) < 0.12 || (q.y * 2.0).rem_euclid(1.0) < 0.12;
