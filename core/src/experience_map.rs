@@ -9,13 +9,20 @@
 //! one), its yaw to the circular mean of the same estimates. Sweeps (in id order, each using the positions already
 //! updated) repeat until the largest move is below a tolerance, at most a set number per step; a correction not
 //! finished in one step continues in the next.
+//!
+//! A map of at most `full_sweeps_max_links` links is corrected exactly so. A larger one is corrected by
+//! [`crate::correction`] instead: the same fixed point by a sparse solve, in the background, with at most
+//! `correction_budget_links_per_step` link relaxations of work a step, whatever the size of the map; the map changes
+//! when the solve is done.
 
 use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
-use super::params::ExperienceMapParams;
+use super::correction::{Correction, CorrectionError, Progress, UNITS_PER_LINK_RELAXATION};
+use super::params::{ExperienceMapParams, Params};
 use super::pose_cells::{cell_distance, wrapped_delta, CellCoord};
 
 /// One experience.
@@ -35,8 +42,10 @@ pub struct Experience {
     /// One-sigma position uncertainty of the estimate when it was made, metres.
     #[serde(default)]
     pub sigma_m: f64,
-    links_out: Vec<usize>,
-    links_in: Vec<usize>,
+    /// Links from this experience, by id.
+    pub(crate) links_out: Vec<usize>,
+    /// Links to this experience, by id; the first is the odometry link it was made by (none for the anchor).
+    pub(crate) links_in: Vec<usize>,
 }
 
 /// How far a loop closure may move the estimate: `sigmas` × √(σ² + σ_e²), σ the estimate's position uncertainty now
@@ -92,8 +101,9 @@ pub enum MapChange {
     },
 }
 
-/// The experience map.
+/// The experience map. A deserialized map is validated ([`ExperienceMap::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ExperienceMapState")]
 pub struct ExperienceMap {
     params: ExperienceMapParams,
     dims: [usize; 4],
@@ -110,6 +120,80 @@ pub struct ExperienceMap {
     /// The estimate's position σ at the last update, metres (a new experience keeps it).
     #[serde(default)]
     sigma_m: f64,
+    /// The bounded correction under way, when the map is too large for whole sweeps.
+    #[serde(default)]
+    correction: Option<Box<Correction>>,
+}
+
+/// The serialized form of [`ExperienceMap`], validated into one.
+#[derive(Deserialize)]
+struct ExperienceMapState {
+    params: ExperienceMapParams,
+    dims: [usize; 4],
+    cell_size: [f64; 3],
+    experiences: Vec<Experience>,
+    links: Vec<Link>,
+    by_view: BTreeMap<usize, Vec<usize>>,
+    current: usize,
+    correcting: bool,
+    #[serde(default)]
+    path_m: f64,
+    #[serde(default)]
+    sigma_m: f64,
+    #[serde(default)]
+    correction: Option<Box<Correction>>,
+}
+
+impl TryFrom<ExperienceMapState> for ExperienceMap {
+    type Error = MapError;
+
+    fn try_from(s: ExperienceMapState) -> Result<Self, MapError> {
+        let map = Self {
+            params: s.params,
+            dims: s.dims,
+            cell_size: s.cell_size,
+            experiences: s.experiences,
+            links: s.links,
+            by_view: s.by_view,
+            current: s.current,
+            correcting: s.correcting,
+            path_m: s.path_m,
+            sigma_m: s.sigma_m,
+            correction: s.correction,
+        };
+        map.validate()?;
+        Ok(map)
+    }
+}
+
+/// A map that does not hold together (a corrupt saved state).
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MapError {
+    /// Its parameters are invalid.
+    #[error("experience map: {0}")]
+    Params(String),
+    /// An experience is broken.
+    #[error("experience map: experience {id}: {reason}")]
+    Experience {
+        /// Its id.
+        id: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A link is broken.
+    #[error("experience map: link {id}: {reason}")]
+    Link {
+        /// Its id.
+        id: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// Something else does not fit.
+    #[error("experience map: {0}")]
+    Inconsistent(&'static str),
+    /// The correction under way does not fit the map.
+    #[error("experience map: {0}")]
+    Correction(#[from] CorrectionError),
 }
 
 impl ExperienceMap {
@@ -134,6 +218,7 @@ impl ExperienceMap {
             correcting: false,
             path_m: 0.0,
             sigma_m: 0.0,
+            correction: None,
         };
         map.push_experience(map_from_start, cell, view, t_us);
         map
@@ -162,6 +247,21 @@ impl ExperienceMap {
     /// A correction is still under way.
     pub fn is_correcting(&self) -> bool {
         self.correcting
+    }
+
+    /// The parameters the map was made with.
+    pub fn params(&self) -> &ExperienceMapParams {
+        &self.params
+    }
+
+    /// The size of the pose-cell network the map's cells are in: [n_x, n_y, n_z, n_yaw].
+    pub fn pose_cell_dims(&self) -> [usize; 4] {
+        self.dims
+    }
+
+    /// The bounded correction under way, if any (see [`ExperienceMap::correct`]).
+    pub fn correction(&self) -> Option<&Correction> {
+        self.correction.as_deref()
     }
 
     /// Wrapped 4-D pose-cell distance, cells.
@@ -297,19 +397,56 @@ impl ExperienceMap {
 
     /// Links `from` to the existing experience `to` (a loop closure) and starts a correction; returns the link's id.
     /// # Panics
-    /// If either is not an experience of this map.
+    /// If either is not an experience of this map, or they are the same experience.
     pub fn close_loop(&mut self, from: usize, to: usize, from_to: Isometry3<f64>, t_us: u64) -> usize {
+        assert_ne!(from, to, "a loop closure joins two experiences");
         let link = self.push_link(from, to, from_to, true, t_us);
         self.correcting = true;
         link
     }
 
-    /// Runs up to `max_sweeps_per_step` correction sweeps if a correction is under way; returns the sweeps run and
-    /// the largest move of the last one, metres.
+    /// One step of the correction, if one is under way.
+    ///
+    /// A map of at most `full_sweeps_max_links` links runs up to `max_sweeps_per_step` sweeps of Eq. 10, stopping
+    /// when the largest move is below the tolerances (exactly as the map has always been corrected). A larger map
+    /// runs the bounded solve ([`crate::correction`]) for at most `correction_budget_links_per_step` link
+    /// relaxations of work towards the same fixed point; the map changes when it is done, and a loop closed
+    /// meanwhile is corrected by the next solve.
+    ///
+    /// Returns the sweeps run (0 when the solve ran instead) and the largest move of the last sweep, or of the
+    /// solve when it finished in this step, metres.
     pub fn correct(&mut self) -> (usize, f64) {
         if !self.correcting {
             return (0, 0.0);
         }
+        if self.correction.is_none() && self.links.len() <= self.params.full_sweeps_max_links {
+            return self.correct_by_sweeps();
+        }
+        let budget = self.params.correction_budget_links_per_step as u64;
+        let correction =
+            self.correction.get_or_insert_with(|| Box::new(Correction::new(&self.experiences, &self.links)));
+        let progress = correction.run(
+            &mut self.experiences,
+            &self.links,
+            budget.saturating_mul(UNITS_PER_LINK_RELAXATION),
+            self.params.correction_tolerance_m,
+            self.params.correction_tolerance_rad,
+        );
+        match progress {
+            Progress::Running => (0, 0.0),
+            Progress::Done { moved_m, .. } => {
+                let solved = correction.snapshot_links();
+                self.correction = None;
+                // A loop closed during the solve needs another one (new experiences were re-placed already).
+                self.correcting = self.links[solved..].iter().any(|l| l.loop_closure);
+                (0, moved_m)
+            }
+        }
+    }
+
+    /// Runs up to `max_sweeps_per_step` correction sweeps; returns the sweeps run and the largest move of the last
+    /// one, metres.
+    fn correct_by_sweeps(&mut self) -> (usize, f64) {
         let mut last_move = 0.0;
         for sweep in 0..self.params.max_sweeps_per_step {
             let (moved_m, turned_rad) = self.sweep();
@@ -320,6 +457,90 @@ impl ExperienceMap {
             }
         }
         (self.params.max_sweeps_per_step, last_move)
+    }
+
+    /// Checks that the map holds together: links join existing experiences and are listed at both ends, every
+    /// experience but the anchor was made by an odometry link from an older one, poses are finite, the view index
+    /// matches the experiences, and a correction under way fits the map.
+    pub fn validate(&self) -> Result<(), MapError> {
+        let check = Params { experience_map: self.params.clone(), ..Params::default() };
+        check.validate().map_err(|e| MapError::Params(e.to_string()))?;
+        let (n, m) = (self.experiences.len(), self.links.len());
+        if n == 0 {
+            return Err(MapError::Inconsistent("it has no experiences"));
+        }
+        if self.current >= n {
+            return Err(MapError::Inconsistent("the current experience does not exist"));
+        }
+        if self.dims.contains(&0) || !self.cell_size.iter().all(|c| c.is_finite() && *c > 0.0) {
+            return Err(MapError::Inconsistent("the pose-cell size is invalid"));
+        }
+        if !(self.path_m.is_finite() && self.sigma_m.is_finite()) {
+            return Err(MapError::Inconsistent("the path length or σ is not finite"));
+        }
+        for (id, link) in self.links.iter().enumerate() {
+            let bad = |reason| Err(MapError::Link { id, reason });
+            if link.from >= n || link.to >= n {
+                return bad("it joins an experience that does not exist");
+            }
+            if link.from == link.to {
+                return bad("it joins an experience to itself");
+            }
+            if !pose_is_finite(&link.from_to) {
+                return bad("its transform is not finite");
+            }
+        }
+        let mut listed_out = vec![false; m];
+        let mut listed_in = vec![false; m];
+        for (id, e) in self.experiences.iter().enumerate() {
+            let bad = |reason| Err(MapError::Experience { id, reason });
+            if !pose_is_finite(&e.map_from_experience) {
+                return bad("its pose is not finite");
+            }
+            let cell = [e.cell.x, e.cell.y, e.cell.z, e.cell.yaw];
+            if !(cell.iter().all(|c| c.is_finite()) && e.path_m.is_finite() && e.sigma_m.is_finite()) {
+                return bad("its cell, path length or σ is not finite");
+            }
+            for (list, listed, out) in [(&e.links_out, &mut listed_out, true), (&e.links_in, &mut listed_in, false)] {
+                for &l in list {
+                    let Some(link) = self.links.get(l) else { return bad("it lists a link that does not exist") };
+                    if (if out { link.from } else { link.to }) != id || std::mem::replace(&mut listed[l], true) {
+                        return bad("it lists a link that is not its own, or twice");
+                    }
+                }
+            }
+            if id > 0 {
+                let made_by = e.links_in.first().map(|&l| &self.links[l]);
+                if !made_by.is_some_and(|l| !l.loop_closure && l.from < id) {
+                    return bad("its first incoming link is not the odometry link from an older experience");
+                }
+            }
+        }
+        if listed_out.contains(&false) || listed_in.contains(&false) {
+            return Err(MapError::Inconsistent("a link is not listed at its experiences"));
+        }
+        let mut indexed = 0;
+        for (&view, ids) in &self.by_view {
+            if !ids.windows(2).all(|w| w[0] < w[1]) {
+                return Err(MapError::Inconsistent("the view index is not in id order"));
+            }
+            for &id in ids {
+                if self.experiences.get(id).is_none_or(|e| e.view != Some(view)) {
+                    return Err(MapError::Inconsistent("the view index does not match the experiences"));
+                }
+            }
+            indexed += ids.len();
+        }
+        if indexed != self.experiences.iter().filter(|e| e.view.is_some()).count() {
+            return Err(MapError::Inconsistent("the view index misses experiences"));
+        }
+        if let Some(c) = &self.correction {
+            if !self.correcting {
+                return Err(MapError::Inconsistent("a correction is under way but the map is not correcting"));
+            }
+            c.validate(n, m)?;
+        }
+        Ok(())
     }
 
     /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor. Returns the largest translation
@@ -382,6 +603,11 @@ impl ExperienceMap {
         self.experiences[to].links_in.push(id);
         id
     }
+}
+
+fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
+    let q = pose.rotation.quaternion();
+    pose.translation.vector.iter().chain(q.coords.iter()).all(|v| v.is_finite()) && (q.norm() - 1.0).abs() < 1e-6
 }
 
 /// Yaw (rotation about the down axis) of a rotation, radians in (−π, π]; the same for q and −q.

@@ -13,10 +13,10 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange};
+use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError};
 use super::params::{Params, ParamsError};
 use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
-use super::view_cells::{TemplateId, ViewActivation, ViewCells};
+use super::view_cells::{TemplateId, ViewActivation, ViewCells, ViewCellsError};
 
 /// Body motion of one odometry sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -140,6 +140,10 @@ pub struct StepOutput {
     pub centre: CellCoord,
     /// The view activations applied in this step.
     pub views: Vec<ViewActivation>,
+    /// View observations dropped since the previous step instead of applied: beyond
+    /// `view_cells.max_pending_views` waiting, or older than `view_cells.max_pending_view_age_s` by this sample.
+    #[serde(default)]
+    pub dropped_views: usize,
     /// What changed in the map.
     pub events: Vec<MapEvent>,
 }
@@ -171,7 +175,11 @@ pub struct Hippo3d {
     view_cells: ViewCells,
     map: Option<ExperienceMap>,
     odometry: Option<OdometryState>,
+    /// Views waiting for the next odometry sample, in time order (at most `view_cells.max_pending_views`).
     pending_views: Vec<ViewInput>,
+    /// Views dropped since the last step (reported by the next one).
+    #[serde(default)]
+    dropped_views: usize,
     /// The view cell the map treats as current (confirmed by `view_confirmations` consecutive observations).
     active_view: Option<usize>,
     /// The last observed view cell and how many consecutive observations it has had.
@@ -185,12 +193,21 @@ pub struct Hippo3d {
 /// A saved state that cannot be loaded.
 #[derive(Debug, Error)]
 pub enum StateError {
-    /// Not a valid state file.
+    /// Not a valid state file (this includes a map or view cells that do not hold together).
     #[error("state: {0}")]
     Format(#[from] serde_json::Error),
     /// Its parameters are invalid.
     #[error("state: {0}")]
     Params(#[from] ParamsError),
+    /// Its experience map does not hold together.
+    #[error("state: {0}")]
+    Map(#[from] MapError),
+    /// Its view cells do not hold together or link outside the network.
+    #[error("state: {0}")]
+    ViewCells(#[from] ViewCellsError),
+    /// Its parts do not fit together.
+    #[error("state: {0}")]
+    Inconsistent(&'static str),
 }
 
 impl Hippo3d {
@@ -209,6 +226,7 @@ impl Hippo3d {
             map: None,
             odometry: None,
             pending_views: Vec::new(),
+            dropped_views: 0,
             active_view: None,
             view_streak: None,
             last_view_us: None,
@@ -237,7 +255,8 @@ impl Hippo3d {
         self.map.as_ref()
     }
 
-    /// Queues a view observation; it is applied in the next step. Views must come in time order.
+    /// Queues a view observation; it is applied in the next step. Views must come in time order. At most
+    /// `view_cells.max_pending_views` wait (while odometry is missing): the oldest is dropped for a new one.
     pub fn add_view(&mut self, view: ViewInput) -> Result<(), InputError> {
         if !view.score.is_finite() {
             return Err(InputError::NonFinite("view score"));
@@ -251,6 +270,11 @@ impl Hippo3d {
             }
         }
         self.last_view_t_us = Some(view.t_us);
+        if self.pending_views.len() >= self.params.view_cells.max_pending_views {
+            let excess = self.pending_views.len() + 1 - self.params.view_cells.max_pending_views;
+            self.pending_views.drain(..excess);
+            self.dropped_views += excess;
+        }
         self.pending_views.push(view);
         Ok(())
     }
@@ -284,7 +308,11 @@ impl Hippo3d {
         let dyaw = wrapped_delta(yaw_now, yaw_of(&prev.ned_from_body), std::f64::consts::TAU);
         let position = prev.position + Vector3::new(step_ned.x, step_ned.y, down);
 
-        // Views: learning and injection.
+        // Views: learning and injection; a view that waited too long (odometry was missing) is dropped.
+        let max_wait_us = (self.params.view_cells.max_pending_view_age_s * 1e6) as u64;
+        let waiting = self.pending_views.len();
+        self.pending_views.retain(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us);
+        let dropped_views = std::mem::take(&mut self.dropped_views) + waiting - self.pending_views.len();
         let mut views = Vec::with_capacity(self.pending_views.len());
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
@@ -363,7 +391,8 @@ impl Hippo3d {
             }
         }
         map.correct();
-        let output = self.publish(&state, input, events, views, centre);
+        let mut output = self.publish(&state, input, events, views, centre);
+        output.dropped_views = dropped_views;
         self.odometry = Some(state);
         Ok(output)
     }
@@ -421,7 +450,7 @@ impl Hippo3d {
             centre,
         );
         self.odometry = Some(state);
-        output
+        StepOutput { dropped_views: std::mem::take(&mut self.dropped_views), ..output }
     }
 
     fn publish(
@@ -454,6 +483,7 @@ impl Hippo3d {
             centre,
             views,
             events,
+            dropped_views: 0,
         }
     }
 
@@ -495,10 +525,57 @@ impl Hippo3d {
         Ok(serde_json::to_string(self)?)
     }
 
-    /// Loads a state written by [`Hippo3d::save_state`].
+    /// Loads a state written by [`Hippo3d::save_state`] and validates it ([`Hippo3d::validate`]): a corrupt state
+    /// is an error, never a panic later.
     pub fn load_state(text: &str) -> Result<Self, StateError> {
         let state: Hippo3d = serde_json::from_str(text)?;
-        state.params.validate()?;
+        state.validate()?;
         Ok(state)
+    }
+
+    /// Checks that the state holds together: valid parameters, the same in every part; view cells linked inside the
+    /// network; a consistent experience map whose experiences' views exist; finite odometry; a bounded, ordered
+    /// queue of valid views.
+    pub fn validate(&self) -> Result<(), StateError> {
+        self.params.validate()?;
+        let inconsistent = |what| Err(StateError::Inconsistent(what));
+        if self.pose_cells.params() != &self.params.pose_cells || self.view_cells.params() != &self.params.view_cells {
+            return inconsistent("the pose or view cells were made with other parameters than the state's");
+        }
+        self.view_cells.validate(self.pose_cells.activity().len())?;
+        let n_views = self.view_cells.len();
+        match (&self.map, &self.odometry) {
+            (None, None) => {}
+            (Some(map), Some(odometry)) => {
+                map.validate()?;
+                if map.params() != &self.params.experience_map || map.pose_cell_dims() != self.pose_cells.dims() {
+                    return inconsistent("the experience map was made with other parameters than the state's");
+                }
+                if map.experiences().iter().any(|e| e.view.is_some_and(|v| v >= n_views)) {
+                    return inconsistent("an experience refers to a view cell that does not exist");
+                }
+                let o = odometry;
+                let finite = o.position.iter().chain(o.ned_from_body.coords.iter()).all(|v| v.is_finite())
+                    && o.depth_m.is_none_or(f64::is_finite)
+                    && [o.sigma_growth_m, o.path_m].iter().all(|v| v.is_finite())
+                    && o.odom_at_experience.translation.vector.iter().all(|v| v.is_finite())
+                    && o.odom_at_experience.rotation.coords.iter().all(|v| v.is_finite());
+                if !finite {
+                    return inconsistent("the odometry state is not finite");
+                }
+            }
+            _ => return inconsistent("the experience map and the odometry start together"),
+        }
+        if self.active_view.is_some_and(|v| v >= n_views) || self.view_streak.is_some_and(|(v, _)| v >= n_views) {
+            return inconsistent("the current view cell does not exist");
+        }
+        let p = &self.pending_views;
+        if p.len() > self.params.view_cells.max_pending_views
+            || !p.iter().all(|v| v.score.is_finite() && (0.0..=1.0).contains(&v.score))
+            || !p.windows(2).all(|w| w[0].t_us <= w[1].t_us)
+        {
+            return inconsistent("the waiting views are too many, out of order or invalid");
+        }
+        Ok(())
     }
 }

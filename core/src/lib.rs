@@ -5,9 +5,11 @@
 //! - [`pose_cells`]: the 4-D continuous attractor network over (x, y, z, yaw).
 //! - [`view_cells`]: local view cells and their Hebbian links to the pose cells.
 //! - [`experience_map`]: the 3-D experience graph and its correction.
+//! - [`correction`]: the bounded correction of a large map (a sparse solve within a budget per step).
 //! - [`hippo`]: the step that ties them together ([`Hippo3d`]).
 //! - [`params`]: every tunable, with units.
 
+pub mod correction;
 pub mod experience_map;
 pub mod hippo;
 pub mod params;

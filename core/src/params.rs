@@ -120,6 +120,12 @@ pub struct ViewCellParams {
     pub max_familiarity: f64,
     /// Matches with a score below this are not injected; in [0, 1].
     pub min_score: f64,
+    /// View observations waiting for the next odometry sample at most (they wait while odometry is missing); the
+    /// oldest is dropped to make room for a new one; ≥ 1.
+    pub max_pending_views: usize,
+    /// A waiting view older than this when the odometry sample that would apply it arrives (the view's stamp
+    /// against the sample's) is dropped instead, seconds.
+    pub max_pending_view_age_s: f64,
 }
 
 impl Default for ViewCellParams {
@@ -135,6 +141,8 @@ impl Default for ViewCellParams {
             familiarity_decay_per_s: 0.1,
             max_familiarity: 0.9,
             min_score: 0.0,
+            max_pending_views: 64,
+            max_pending_view_age_s: 5.0,
         }
     }
 }
@@ -158,6 +166,13 @@ pub struct ExperienceMapParams {
     pub view_max_age_s: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
+    /// A map with at most this many links is corrected by whole sweeps, up to `max_sweeps_per_step` a step (the
+    /// correction of old, bit for bit; such a step relaxes at most 2 × `max_sweeps_per_step` × this many links); a
+    /// larger map by the bounded solve, within `correction_budget_links_per_step`; links.
+    pub full_sweeps_max_links: usize,
+    /// Work of the bounded correction of a larger map per step, in link relaxations (the work of one link's
+    /// estimate of one of its ends in a sweep; the solve's work is counted in the same unit); ≥ 1.
+    pub correction_budget_links_per_step: usize,
     /// Correction stops when the largest move of a sweep is below this, metres …
     pub correction_tolerance_m: f64,
     /// … and the largest yaw change is below this, radians.
@@ -172,6 +187,8 @@ impl Default for ExperienceMapParams {
             view_confirmations: 1,
             view_max_age_s: 10.0,
             max_sweeps_per_step: 50,
+            full_sweeps_max_links: 400,
+            correction_budget_links_per_step: 10_000,
             correction_tolerance_m: 0.001,
             correction_tolerance_rad: 0.0001,
         }
@@ -300,6 +317,9 @@ impl Params {
         check("view_cells.max_familiarity", f, (0.0..1.0).contains(&f), "must be in [0, 1)")?;
         let s = v.min_score;
         check("view_cells.min_score", s, (0.0..=1.0).contains(&s), "must be in [0, 1]")?;
+        let n = v.max_pending_views;
+        check("view_cells.max_pending_views", n as f64, (1..=100_000).contains(&n), "must be 1 ..= 100000")?;
+        positive("view_cells.max_pending_view_age_s", v.max_pending_view_age_s)?;
 
         let e = &self.experience_map;
         positive("experience_map.create_threshold_cells", e.create_threshold_cells)?;
@@ -314,6 +334,15 @@ impl Params {
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let s = e.max_sweeps_per_step;
         check("experience_map.max_sweeps_per_step", s as f64, s <= 10_000, "must be at most 10000")?;
+        let f = e.full_sweeps_max_links;
+        check("experience_map.full_sweeps_max_links", f as f64, f <= 1_000_000_000, "must be at most 1000000000")?;
+        let b = e.correction_budget_links_per_step;
+        check(
+            "experience_map.correction_budget_links_per_step",
+            b as f64,
+            (1..=1_000_000_000).contains(&b),
+            "must be 1 ..= 1000000000 link relaxations",
+        )?;
         positive("experience_map.correction_tolerance_m", e.correction_tolerance_m)?;
         positive("experience_map.correction_tolerance_rad", e.correction_tolerance_rad)?;
 

@@ -20,8 +20,9 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
-use super::params::ViewCellParams;
+use super::params::{Params, ViewCellParams};
 use super::pose_cells::PoseCells;
 
 /// The identity of a visual template.
@@ -70,12 +71,51 @@ pub struct ViewActivation {
     pub injection_scale: f64,
 }
 
-/// The set of local view cells.
+/// The set of local view cells. A deserialized set is checked for consistency; [`ViewCells::validate`] also checks
+/// its links against a network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ViewCellsState")]
 pub struct ViewCells {
     params: ViewCellParams,
     cells: Vec<ViewCell>,
     by_template: BTreeMap<TemplateId, usize>,
+}
+
+/// The serialized form of [`ViewCells`], checked into one.
+#[derive(Deserialize)]
+struct ViewCellsState {
+    params: ViewCellParams,
+    cells: Vec<ViewCell>,
+    by_template: BTreeMap<TemplateId, usize>,
+}
+
+impl TryFrom<ViewCellsState> for ViewCells {
+    type Error = ViewCellsError;
+
+    fn try_from(s: ViewCellsState) -> Result<Self, ViewCellsError> {
+        let cells = Self { params: s.params, cells: s.cells, by_template: s.by_template };
+        cells.check(None)?;
+        Ok(cells)
+    }
+}
+
+/// View cells that do not hold together (a corrupt saved state).
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ViewCellsError {
+    /// Their parameters are invalid.
+    #[error("view cells: {0}")]
+    Params(String),
+    /// A cell is broken.
+    #[error("view cell {cell}: {reason}")]
+    Cell {
+        /// Its index.
+        cell: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The template index does not match the cells.
+    #[error("view cells: the template index does not match the cells")]
+    Index,
 }
 
 impl ViewCells {
@@ -97,6 +137,42 @@ impl ViewCells {
     /// A view cell by index.
     pub fn cell(&self, index: usize) -> Option<&ViewCell> {
         self.cells.get(index)
+    }
+
+    /// Checks that the cells hold together and that every link is to a cell of a network of `pose_cells` cells.
+    pub fn validate(&self, pose_cells: usize) -> Result<(), ViewCellsError> {
+        self.check(Some(pose_cells))
+    }
+
+    fn check(&self, pose_cells: Option<usize>) -> Result<(), ViewCellsError> {
+        let params = Params { view_cells: self.params.clone(), ..Params::default() };
+        params.validate().map_err(|e| ViewCellsError::Params(e.to_string()))?;
+        for (index, c) in self.cells.iter().enumerate() {
+            let bad = |reason| Err(ViewCellsError::Cell { cell: index, reason });
+            if !c.links.windows(2).all(|w| w[0].0 < w[1].0) {
+                return bad("its links are not sorted by pose cell");
+            }
+            if pose_cells.is_some_and(|n| c.links.last().is_some_and(|l| l.0 as usize >= n)) {
+                return bad("a link is to a pose cell outside the network");
+            }
+            if !c.links.iter().all(|l| l.1.is_finite() && l.1 >= 0.0) {
+                return bad("a link weight is negative or not finite");
+            }
+            if !(c.familiarity.is_finite() && c.familiarity >= 0.0) {
+                return bad("its familiarity is negative or not finite");
+            }
+        }
+        let index_ok = self.by_template.len() == self.cells.len()
+            && self.by_template.iter().all(|(&t, &i)| self.cells.get(i).is_some_and(|c| c.template == t));
+        if !index_ok {
+            return Err(ViewCellsError::Index);
+        }
+        Ok(())
+    }
+
+    /// The parameters the cells were made with.
+    pub fn params(&self) -> &ViewCellParams {
+        &self.params
     }
 
     /// The view cell of a template, if seen before.
@@ -146,7 +222,8 @@ impl ViewCells {
             let activity = pose_cells.activity();
             let k = p.hebbian_rate as f32;
             for (i, w) in cell.links.iter_mut() {
-                let rate = activity[*i as usize] / pmax;
+                // A link outside the network (only a corrupt state has one) learns nothing.
+                let rate = activity.get(*i as usize).map_or(0.0, |a| a / pmax);
                 *w += k * *w * rate;
             }
         }

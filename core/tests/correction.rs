@@ -1,0 +1,321 @@
+//! The bounded map correction: it converges to the map the full Eq. 10 sweeps converge to, does not depend on the
+//! budget, copes with a map that changes while it runs, and leaves a small map to exactly the sweeps of old.
+
+use hippo3d_core::experience_map::{level_pose, yaw_of, ExperienceMap};
+use hippo3d_core::params::ExperienceMapParams;
+use hippo3d_core::pose_cells::{wrapped_delta, CellCoord};
+use nalgebra::{Isometry3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const CELL: CellCoord = CellCoord { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 };
+
+/// The old correction run to convergence: whole sweeps only, until nothing moves.
+fn sweeps_to_convergence() -> ExperienceMapParams {
+    ExperienceMapParams {
+        max_sweeps_per_step: 10_000,
+        full_sweeps_max_links: 1_000_000_000,
+        correction_tolerance_m: 1e-11,
+        correction_tolerance_rad: 1e-13,
+        ..ExperienceMapParams::default()
+    }
+}
+
+/// The bounded solve with `budget` link relaxations a step, for a map of any size; default tolerances.
+fn bounded(budget: usize) -> ExperienceMapParams {
+    ExperienceMapParams {
+        full_sweeps_max_links: 0,
+        correction_budget_links_per_step: budget,
+        ..ExperienceMapParams::default()
+    }
+}
+
+/// A graph to build: each experience after the anchor made from an older one by a measured step; then loop
+/// closures with their measured transforms.
+struct Graph {
+    made_from: Vec<(usize, Isometry3<f64>)>,
+    closures: Vec<(usize, usize, Isometry3<f64>)>,
+}
+
+impl Graph {
+    fn build(&self, params: &ExperienceMapParams) -> ExperienceMap {
+        let mut map = ExperienceMap::new(
+            params,
+            [21, 21, 11, 36],
+            [0.5, 0.25, 10f64.to_radians()],
+            level_pose(Vector3::new(1.0, -2.0, 3.0), 0.3),
+            CELL,
+            None,
+            0,
+        );
+        for &(from, step) in &self.made_from {
+            map.extend(from, step, CELL, None, 0);
+        }
+        for &(from, to, from_to) in &self.closures {
+            map.close_loop(from, to, from_to, 0);
+        }
+        map
+    }
+}
+
+/// A ring of `n` experiences a metre apart, dead-reckoned 2 % long with 0.4° of yaw drift a step, closed from the
+/// last experience to `to`.
+fn ring(n: usize, to: usize) -> Graph {
+    let turn = std::f64::consts::TAU / n as f64;
+    let measured = level_pose(Vector3::new(1.02, 0.0, 0.01), turn + 0.4f64.to_radians());
+    let made_from = (0..n - 1).map(|i| (i, measured)).collect();
+    // The true pose of `to` seen from the last experience.
+    let step = level_pose(Vector3::new(1.0, 0.0, 0.0), turn);
+    let mut last_to_anchor = step;
+    for _ in 0..to {
+        last_to_anchor *= step;
+    }
+    Graph { made_from, closures: vec![(n - 1, to, last_to_anchor)] }
+}
+
+/// A random tree (each experience made from a random one of the last ten) with `closures` random loop closures
+/// whose transforms are the true ones with noise.
+fn random_graph(seed: u64, n: usize, closures: usize) -> Graph {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut truth = vec![Isometry3::identity()];
+    let mut made_from = Vec::new();
+    for i in 1..n {
+        let from = rng.gen_range(i.saturating_sub(10)..i);
+        let step = level_pose(
+            Vector3::new(rng.gen_range(0.5..1.5), rng.gen_range(-0.5..0.5), rng.gen_range(-0.1..0.1)),
+            rng.gen_range(-0.6..0.6),
+        );
+        truth.push(truth[from] * step);
+        let noise = level_pose(
+            Vector3::new(rng.gen_range(-0.05..0.05), rng.gen_range(-0.05..0.05), rng.gen_range(-0.02..0.02)),
+            rng.gen_range(-2.0f64..2.0).to_radians(),
+        );
+        made_from.push((from, step * noise));
+    }
+    let closures = (0..closures)
+        .map(|_| {
+            let from = rng.gen_range(1..n);
+            let mut to = rng.gen_range(0..n);
+            while to == from {
+                to = rng.gen_range(0..n);
+            }
+            let noise = level_pose(Vector3::new(rng.gen_range(-0.1..0.1), rng.gen_range(-0.1..0.1), 0.0), 0.01);
+            (from, to, truth[from].inverse() * truth[to] * noise)
+        })
+        .collect();
+    Graph { made_from, closures }
+}
+
+fn settle(map: &mut ExperienceMap, max_steps: usize) -> usize {
+    let mut steps = 0;
+    while map.is_correcting() {
+        map.correct();
+        steps += 1;
+        assert!(steps <= max_steps, "the correction did not finish in {max_steps} steps");
+    }
+    steps
+}
+
+/// Largest position (metres) and yaw (radians) difference between two maps of the same graph.
+fn difference(a: &ExperienceMap, b: &ExperienceMap) -> (f64, f64) {
+    a.experiences().iter().zip(b.experiences()).fold((0.0f64, 0.0f64), |(dm, dr), (ea, eb)| {
+        let (pa, pb) = (&ea.map_from_experience, &eb.map_from_experience);
+        let yaw = wrapped_delta(yaw_of(&pa.rotation), yaw_of(&pb.rotation), std::f64::consts::TAU).abs();
+        (dm.max((pa.translation.vector - pb.translation.vector).norm()), dr.max(yaw))
+    })
+}
+
+/// Bounded and full-sweep corrections of `graph` agree within 1 mm and 0.1 mrad (the issue asks for 1 cm and
+/// 0.01 rad).
+fn assert_same_fixed_point(graph: &Graph, what: &str) {
+    let mut reference = graph.build(&sweeps_to_convergence());
+    settle(&mut reference, 1_000);
+    for budget in [10, 97] {
+        let mut map = graph.build(&bounded(budget));
+        assert!(map.correct().0 == 0 && map.correction().is_some(), "{what}: the bounded solver runs");
+        settle(&mut map, 1_000_000);
+        let (dm, dr) = difference(&map, &reference);
+        eprintln!("DIAG {what} budget {budget}: {dm:.2e} m {dr:.2e} rad");
+        assert!(dm < 1e-3 && dr < 1e-4, "{what}, budget {budget}: {dm:.2e} m, {dr:.2e} rad from the full sweeps");
+        assert_eq!(map.experiences()[0], reference.experiences()[0], "{what}: the anchor moved");
+    }
+}
+
+#[test]
+fn a_ring_closed_at_the_anchor_converges_to_the_full_sweeps_map() {
+    assert_same_fixed_point(&ring(60, 0), "ring closed at the anchor");
+}
+
+#[test]
+fn a_ring_closed_past_the_anchor_converges_to_the_full_sweeps_map() {
+    assert_same_fixed_point(&ring(60, 3), "ring closed past the anchor");
+}
+
+#[test]
+fn random_graphs_converge_to_the_full_sweeps_map() {
+    for seed in 1..=6 {
+        let closures = 1 + seed as usize * 2;
+        assert_same_fixed_point(&random_graph(seed, 80, closures), &format!("random graph {seed}"));
+    }
+}
+
+#[test]
+fn the_result_does_not_depend_on_the_budget() {
+    let graph = random_graph(11, 120, 6);
+    let mut a = graph.build(&bounded(1));
+    let mut b = graph.build(&bounded(150));
+    settle(&mut a, 10_000_000);
+    settle(&mut b, 100_000);
+    assert_eq!(a.experiences(), b.experiences(), "the same map, bit for bit, whatever the chunks");
+}
+
+#[test]
+fn a_small_map_is_corrected_by_exactly_the_sweeps_of_old() {
+    // The drifted ring is a small map: each step runs the old sweeps, bit for bit.
+    let graph = ring(40, 0);
+    let params = ExperienceMapParams::default();
+    assert!(40 <= params.full_sweeps_max_links);
+    let mut map = graph.build(&params);
+    let mut poses: Vec<Isometry3<f64>> = map.experiences().iter().map(|e| e.map_from_experience).collect();
+    let mut steps = 0;
+    while map.is_correcting() {
+        let (sweeps, last_move) = map.correct();
+        assert!(map.correction().is_none(), "no solver for a small map");
+        let (expected_sweeps, expected_move) = old_correct(&map, &mut poses, &params);
+        assert_eq!((sweeps, last_move), (expected_sweeps, expected_move));
+        let now: Vec<Isometry3<f64>> = map.experiences().iter().map(|e| e.map_from_experience).collect();
+        assert_eq!(now, poses, "step {steps}: the map differs from the old correction's");
+        steps += 1;
+    }
+    assert!(steps > 1, "the correction took several steps ({steps})");
+}
+
+/// The correction as it was before the bound (`ExperienceMap::correct` of old), on `poses`, with the links of `map`.
+fn old_correct(map: &ExperienceMap, poses: &mut [Isometry3<f64>], params: &ExperienceMapParams) -> (usize, f64) {
+    let links = map.links();
+    let mut last_move = 0.0;
+    for sweep in 0..params.max_sweeps_per_step {
+        let (mut max_move, mut max_turn) = (0.0f64, 0.0f64);
+        for i in 1..poses.len() {
+            let own = poses[i];
+            let own_yaw = yaw_of(&own.rotation);
+            let mut sum = own.translation.vector;
+            let (mut sin_sum, mut cos_sum) = own_yaw.sin_cos();
+            let mut n = 1.0;
+            let mut add = |est: Isometry3<f64>| {
+                sum += est.translation.vector;
+                let (s, c) = yaw_of(&est.rotation).sin_cos();
+                sin_sum += s;
+                cos_sum += c;
+                n += 1.0;
+            };
+            for link in links.iter().filter(|l| l.to == i) {
+                add(poses[link.from] * link.from_to);
+            }
+            for link in links.iter().filter(|l| l.from == i) {
+                add(poses[link.to] * link.from_to.inverse());
+            }
+            let t = sum / n;
+            let yaw = if sin_sum.hypot(cos_sum) < 1e-12 { own_yaw } else { sin_sum.atan2(cos_sum) };
+            max_move = max_move.max((t - own.translation.vector).norm());
+            max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());
+            poses[i] = level_pose(t, yaw);
+        }
+        last_move = max_move;
+        if max_move < params.correction_tolerance_m && max_turn < params.correction_tolerance_rad {
+            return (sweep + 1, last_move);
+        }
+    }
+    (params.max_sweeps_per_step, last_move)
+}
+
+#[test]
+fn a_map_that_grows_and_closes_loops_during_a_solve_ends_at_the_fixed_point() {
+    let graph = random_graph(5, 150, 3);
+    let mut map = graph.build(&bounded(20));
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut closures = graph.closures.clone();
+    let mut made_from = graph.made_from.clone();
+    // While the solve runs: new experiences every step, and two more loop closures.
+    for step in 0..120 {
+        map.correct();
+        let n = map.experiences().len();
+        let from = n - 1;
+        let to_step = level_pose(Vector3::new(1.0, 0.1, 0.0), rng.gen_range(-0.2..0.2));
+        map.extend(from, to_step, CELL, None, 0);
+        made_from.push((from, to_step));
+        if step == 20 || step == 70 {
+            let from_to = level_pose(Vector3::new(0.3, -0.2, 0.0), 0.05);
+            let to = rng.gen_range(0..100);
+            map.close_loop(n, to, from_to, 0);
+            closures.push((n, to, from_to));
+        }
+    }
+    settle(&mut map, 1_000_000);
+    let mut reference = Graph { made_from, closures }.build(&sweeps_to_convergence());
+    settle(&mut reference, 10_000);
+    let (dm, dr) = difference(&map, &reference);
+    eprintln!("DIAG grow {dm:.2e} {dr:.2e}");
+    assert!(dm < 1e-3 && dr < 1e-4, "{dm:.2e} m, {dr:.2e} rad from the full sweeps of the final map");
+}
+
+#[test]
+fn an_experience_made_during_a_solve_is_re_placed_on_its_corrected_parent() {
+    let graph = ring(60, 0);
+    let mut map = graph.build(&bounded(5));
+    map.correct();
+    assert!(map.correction().is_some());
+    let step = level_pose(Vector3::new(0.5, 0.0, 0.0), 0.1);
+    let (leaf, _) = map.extend(30, step, CELL, None, 0);
+    settle(&mut map, 1_000_000);
+    let expected = map.experiences()[30].map_from_experience * step;
+    let (dm, dr) = difference_of(&map.experiences()[leaf].map_from_experience, &expected);
+    assert!(dm < 1e-12 && dr < 1e-12, "the new experience hangs from its parent ({dm:.1e} m, {dr:.1e} rad)");
+}
+
+fn difference_of(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let yaw = wrapped_delta(yaw_of(&a.rotation), yaw_of(&b.rotation), std::f64::consts::TAU).abs();
+    ((a.translation.vector - b.translation.vector).norm(), yaw)
+}
+
+#[test]
+fn a_map_saved_during_a_solve_continues_bit_identically() {
+    let graph = random_graph(3, 100, 4);
+    let mut map = graph.build(&bounded(40));
+    for _ in 0..30 {
+        map.correct();
+    }
+    assert!(map.correction().is_some(), "saved during the solve");
+    let text = serde_json::to_string(&map).unwrap();
+    let mut reloaded: ExperienceMap = serde_json::from_str(&text).unwrap();
+    assert_eq!(reloaded, map);
+    settle(&mut map, 1_000_000);
+    settle(&mut reloaded, 1_000_000);
+    assert_eq!(reloaded, map);
+}
+
+#[test]
+fn a_corrupt_map_is_an_error_not_a_panic() {
+    let graph = random_graph(4, 30, 2);
+    let mut map = graph.build(&bounded(10));
+    map.correct();
+    let good = serde_json::to_value(&map).unwrap();
+    assert!(serde_json::from_value::<ExperienceMap>(good.clone()).is_ok());
+    type Corruption = (&'static str, fn(&mut serde_json::Value));
+    let corruptions: [Corruption; 8] = [
+        ("a link to a missing experience", |v| v["links"][3]["to"] = 999.into()),
+        ("a self link", |v| v["links"][3]["to"] = v["links"][3]["from"].clone()),
+        ("a missing link listed", |v| v["experiences"][2]["links_in"][0] = 999.into()),
+        ("a link not listed", |v| v["experiences"][2]["links_out"] = serde_json::json!([])),
+        ("no odometry link", |v| v["experiences"][5]["links_in"] = serde_json::json!([])),
+        ("a current experience that does not exist", |v| v["current"] = 30.into()),
+        ("an invalid budget", |v| v["params"]["correction_budget_links_per_step"] = 0.into()),
+        ("a solver larger than the map", |v| v["correction"]["n"] = 31.into()),
+    ];
+    for (what, corrupt) in corruptions {
+        let mut bad = good.clone();
+        corrupt(&mut bad);
+        let err = serde_json::from_value::<ExperienceMap>(bad).expect_err(what);
+        assert!(err.to_string().contains("experience map"), "{what}: {err}");
+    }
+}
