@@ -12,13 +12,17 @@
 //! - [`world`]: the seabed, pipelines, structures, boulders and quay walls.
 //! - [`camera`]: the ray-cast underwater camera.
 //! - [`generate`]: a recorded dive on disk.
-//! - [`live`]: the live fake ArduSub on a MAVLink link.
+//! - [`live`]: the live fake ArduSub on a MAVLink link, and its faults.
+//! - [`malformed`]: the malformed frames a noisy link or a broken driver sends.
+//! - [`spoof`]: a second sender on the link, sending what a misconfigured driver or an attacker would.
 
 pub mod camera;
 pub mod generate;
 pub mod live;
+pub mod malformed;
 pub mod scenario;
 pub mod sensors;
+pub mod spoof;
 pub mod tlog;
 pub mod vehicle;
 pub mod world;

@@ -2,13 +2,15 @@
 //!
 //! It streams the scenario's sensors, answers MAV_CMD_SET_MESSAGE_INTERVAL (honouring the rates, with COMMAND_ACK),
 //! MAV_CMD_REQUEST_MESSAGE, TIMESYNC and the global-origin commands (accepted once per boot, then refused, as
-//! ArduPilot does), receives VISION_POSITION_ESTIMATE and reports what it got. Faults can be injected: a dropped
-//! link, a DVL that stops, an autopilot reboot, malformed frames.
+//! ArduPilot does), receives VISION_POSITION_ESTIMATE (and STATUSTEXT) and reports what it got. Faults can be
+//! injected: a dropped link, a DVL that stops or loses bottom lock for a while, a camera that is unplugged for a
+//! while, an autopilot reboot, malformed frames (now and then, or in one burst), and a Water Linked DVL speaking the
+//! old `json_v1` protocol.
 
 use std::collections::BTreeSet;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -67,6 +69,17 @@ pub struct Faults {
     pub reboot_at: Option<f64>,
     /// Send a malformed frame this often, seconds.
     pub malformed_every: Option<f64>,
+    /// The DVL loses bottom lock from this time for this long (T, N), as a real Water Linked DVL and its driver do:
+    /// no VISION_POSITION_DELTA at all, and (with `Options::wl_dvl`) `velocity_valid: false` reports; the first delta
+    /// after it covers only the last ping interval, so the motion during the loss is lost.
+    pub dvl_loss: Option<(f64, f64)>,
+    /// The camera is lost from this time for this long (T, N), as a camera that is unplugged: no frame is taken, and
+    /// the frames directory (`Options::frames_out`) disappears (it is renamed to `DIR.unplugged` and back at the
+    /// end), as a device node does.
+    pub camera_loss: Option<(f64, f64)>,
+    /// At this time, send this many malformed frames at once (T, N), in one write (one datagram on UDP, up to 60 kB
+    /// each): see [`crate::malformed`].
+    pub malformed_burst: Option<(f64, usize)>,
 }
 
 /// Options of the live vehicle.
@@ -79,6 +92,9 @@ pub struct Options {
     /// Also serve the Water Linked DVL TCP JSON protocol (`velocity` reports, one JSON object per line) on this
     /// address, e.g. `127.0.0.1:16171` (port 0: ephemeral; announced as `wl-dvl HOST:PORT`).
     pub wl_dvl: Option<String>,
+    /// Serve the Water Linked DVL in the old `json_v1` protocol (no `"type"`, `"format": "json_v1"`, no covariance
+    /// or times of validity), as a DVL on firmware before 2.0 does.
+    pub wl_json_v1: bool,
     /// Faults.
     pub faults: Faults,
 }
@@ -128,6 +144,18 @@ pub struct Report {
     pub bad_crc_frames_sent: usize,
     /// Camera frames written.
     pub frames_written: usize,
+    /// The longest time between two estimates received (from the first to the last), seconds.
+    pub max_estimate_gap_s: f64,
+    /// Vehicle time of the first and of the last estimate received, seconds (0 without estimates).
+    pub first_estimate_s: f64,
+    /// See `first_estimate_s`.
+    pub last_estimate_s: f64,
+    /// Texts of the STATUSTEXT messages received, in order (the first 100).
+    pub statustexts: Vec<String>,
+    /// Malformed frames sent (`malformed_every` and `malformed_burst`).
+    pub malformed_sent: usize,
+    /// Water Linked DVL reports sent (valid and invalid).
+    pub wl_reports_sent: usize,
 }
 
 enum Socket {
@@ -280,7 +308,7 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     let mut streams = Streams::new(scenario, &truth);
     let (mut socket, description) = Socket::open(link)?;
     let mut wl = match &options.wl_dvl {
-        Some(addr) => Some(WaterLinked::open(addr)?),
+        Some(addr) => Some(WaterLinked::open(addr, options.wl_json_v1)?),
         None => None,
     };
     let description = match &wl {
@@ -304,6 +332,8 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
     let mut square_error = 0.0;
     let mut rebooted = false;
     let mut dvl_stopped = false;
+    let mut camera_unplugged = false;
+    let mut burst_sent = false;
     let mut next_malformed = options.faults.malformed_every;
     let started = Instant::now();
     let mut dead_reckoning = DeadReckoning::default();
@@ -323,12 +353,8 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
                 origin_set = false;
             }
         }
-        if let Some(at) = options.faults.stop_dvl_at {
-            if !dvl_stopped && now >= at {
-                dvl_stopped = true;
-                streams.dvl_off = true;
-            }
-        }
+        dvl_stopped |= options.faults.stop_dvl_at.is_some_and(|at| now >= at);
+        streams.dvl_off = dvl_stopped || within(options.faults.dvl_loss, now);
         socket.service();
         let mut out = Vec::new();
         if now >= next_timesync_s {
@@ -361,10 +387,17 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
                 }
             }
         }
-        if let (Some(frames), true) = (&frames, scenario.camera.enabled) {
+        if let (Some(frames), Some(dir), true) = (&frames, &options.frames_out, scenario.camera.enabled) {
+            let lost = within(options.faults.camera_loss, now);
+            if lost != camera_unplugged {
+                camera_unplugged = lost;
+                plug_camera(dir, !lost);
+            }
             while next_frame_s <= now {
-                let i = ((next_frame_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
-                frames.take(next_frame_s, truth[i]);
+                if !within(options.faults.camera_loss, next_frame_s) {
+                    let i = ((next_frame_s * scenario.vehicle.truth_rate_hz).round() as usize).min(truth.len() - 1);
+                    frames.take(next_frame_s, truth[i]);
+                }
                 next_frame_s += 1.0 / scenario.camera.rate_hz;
             }
         }
@@ -419,11 +452,30 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
                 if now >= t {
                     // A MAVLink 2 start, a plausible header and garbage: the CRC cannot match.
                     socket.send(&[0xFD, 9, 0, 0, 0, 1, 1, 30, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 0xAB, 0xCD]);
+                    report.malformed_sent += 1;
                     next_malformed = options.faults.malformed_every.map(|p| t + p);
+                }
+            }
+            if let Some((at, n)) = options.faults.malformed_burst {
+                if !burst_sent && now >= at {
+                    burst_sent = true;
+                    let frames = crate::malformed::burst(scenario.seed, n, streams.time_boot_ms(now));
+                    for write in crate::malformed::writes(&frames, 60_000) {
+                        socket.send(&write);
+                    }
+                    report.malformed_sent += frames.len();
                 }
             }
         }
         std::thread::sleep(Duration::from_millis(2));
+    }
+    if camera_unplugged {
+        if let Some(dir) = &options.frames_out {
+            plug_camera(dir, true);
+        }
+    }
+    if let Some(w) = &wl {
+        report.wl_reports_sent = w.sent;
     }
     report.duration_s = started.elapsed().as_secs_f64();
     report.estimate_senders = senders.into_iter().collect();
@@ -432,6 +484,9 @@ pub fn run(scenario: &Scenario, link: &Link, options: &Options, on_listening: im
         if report.estimates > 1 && b > a {
             report.estimate_rate_hz = (report.estimates - 1) as f64 / (b - a);
         }
+    }
+    if let Some((a, b)) = first_last {
+        (report.first_estimate_s, report.last_estimate_s) = (a, b);
     }
     if report.estimates > 0 {
         report.rms_error_m = (square_error / report.estimates as f64).sqrt();
@@ -560,6 +615,11 @@ fn handle(
                 }),
             ));
         }
+        MavMessage::STATUSTEXT(s) => {
+            if report.statustexts.len() < 100 {
+                report.statustexts.push(s.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0').to_string());
+            }
+        }
         MavMessage::VISION_POSITION_ESTIMATE(v) => {
             report.estimates += 1;
             est.senders.insert((header.system_id, header.component_id));
@@ -575,6 +635,9 @@ fn handle(
                 report.reset_counter_changes += 1;
             }
             *est.last_reset = Some(v.reset_counter);
+            if let Some((_, last)) = *est.first_last {
+                report.max_estimate_gap_s = report.max_estimate_gap_s.max(now - last);
+            }
             *est.first_last = Some(est.first_last.map_or((now, now), |(a, _)| (a, now)));
             let i = ((now * est.rate_hz).round() as usize).min(est.truth.len() - 1);
             let truth = est.truth[i].position_ned;
@@ -591,6 +654,28 @@ fn handle(
             dr.square_error += ((dr_position - origin_dr) - truth).norm_squared();
         }
         _ => {}
+    }
+}
+
+/// Whether `t` falls in the window (start, length), seconds.
+fn within(window: Option<(f64, f64)>, t: f64) -> bool {
+    window.is_some_and(|(at, length)| t >= at && t < at + length)
+}
+
+/// Where the frames directory goes while the camera is unplugged: `DIR.unplugged` beside it.
+fn unplugged_dir(dir: &Path) -> PathBuf {
+    let dir: PathBuf = dir.components().collect(); // no trailing slash
+    let mut name = dir.into_os_string();
+    name.push(".unplugged");
+    PathBuf::from(name)
+}
+
+/// Unplugs (`plugged` false) or plugs back the camera: its frames directory is renamed away, or back.
+fn plug_camera(dir: &Path, plugged: bool) {
+    let away = unplugged_dir(dir);
+    let (from, to) = if plugged { (away.as_path(), dir) } else { (dir, away.as_path()) };
+    if let Err(e) = std::fs::rename(from, to) {
+        eprintln!("camera loss: cannot move {} to {}: {e}", from.display(), to.display());
     }
 }
 
@@ -681,14 +766,18 @@ struct WaterLinked {
     listener: TcpListener,
     clients: Vec<TcpStream>,
     local: SocketAddr,
+    /// Speak the old `json_v1` protocol.
+    json_v1: bool,
+    /// Reports sent.
+    sent: usize,
 }
 
 impl WaterLinked {
-    fn open(addr: &str) -> Result<Self> {
+    fn open(addr: &str, json_v1: bool) -> Result<Self> {
         let listener = TcpListener::bind(addr).with_context(|| format!("listening for DVL clients on {addr}"))?;
         listener.set_nonblocking(true)?;
         let local = listener.local_addr()?;
-        Ok(Self { listener, clients: Vec::new(), local })
+        Ok(Self { listener, clients: Vec::new(), local, json_v1, sent: 0 })
     }
 
     fn service(&mut self) {
@@ -699,6 +788,8 @@ impl WaterLinked {
     }
 
     /// A `velocity` report: body-frame velocity (m/s), figure of merit, covariance, altitude, validity, times (µs).
+    /// In `json_v1` (firmware before 2.0): no `type`, no covariance and no times of validity or transmission, but
+    /// the four beams (`transducers`).
     fn velocity_report(
         &mut self,
         scenario: &Scenario,
@@ -713,20 +804,41 @@ impl WaterLinked {
         let sigma = scenario.sensors.dvl.noise_mps.max(1e-4);
         let var = sigma * sigma;
         let t_us = unix_us(scenario, t_s);
-        let report = serde_json::json!({
-            "time": (1000.0 * dt * 100.0).round() / 100.0,
-            "vx": v[0], "vy": v[1], "vz": v[2],
-            "fom": if valid { sigma } else { 1.0 },
-            "covariance": [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]],
-            "altitude": if valid { altitude_m } else { -1.0 },
-            "velocity_valid": valid,
-            "status": 0,
-            "format": "json_v3.1",
-            "type": "velocity",
-            "time_of_validity": t_us,
-            "time_of_transmission": t_us + 20_000,
-        });
+        let report = if self.json_v1 {
+            // Each beam looks 22.5° off the vertical: its range is the altitude over cos 22.5°.
+            let range = if valid { altitude_m / 22.5f64.to_radians().cos() } else { -1.0 };
+            let beam = |id: u8| {
+                serde_json::json!({
+                    "id": id, "velocity": 0.0, "distance": range, "rssi": -30.0, "nsd": -100.0, "beam_valid": valid,
+                })
+            };
+            serde_json::json!({
+                "time": (1000.0 * dt * 100.0).round() / 100.0,
+                "vx": v[0], "vy": v[1], "vz": v[2],
+                "fom": if valid { sigma } else { 1.0 },
+                "altitude": if valid { altitude_m } else { -1.0 },
+                "transducers": [beam(0), beam(1), beam(2), beam(3)],
+                "velocity_valid": valid,
+                "status": 0,
+                "format": "json_v1",
+            })
+        } else {
+            serde_json::json!({
+                "time": (1000.0 * dt * 100.0).round() / 100.0,
+                "vx": v[0], "vy": v[1], "vz": v[2],
+                "fom": if valid { sigma } else { 1.0 },
+                "covariance": [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]],
+                "altitude": if valid { altitude_m } else { -1.0 },
+                "velocity_valid": valid,
+                "status": 0,
+                "format": "json_v3.1",
+                "type": "velocity",
+                "time_of_validity": t_us,
+                "time_of_transmission": t_us + 20_000,
+            })
+        };
         let line = format!("{report}\n");
+        self.sent += 1;
         self.clients.retain_mut(|c| c.write_all(line.as_bytes()).is_ok());
     }
 }

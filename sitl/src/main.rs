@@ -10,9 +10,18 @@ use std::io::IsTerminal;
 use hippo3d_sitl::generate::{generate, Options};
 use hippo3d_sitl::live::{self, Link};
 use hippo3d_sitl::scenario::Scenario;
+use hippo3d_sitl::spoof;
 
 #[derive(Parser)]
-#[command(name = "hippo3d-sitl", version, about = "Synthetic underwater dives for testing hippo3d")]
+#[command(
+    name = "hippo3d-sitl",
+    version,
+    about = "Synthetic underwater dives for testing hippo3d",
+    long_about = "Synthetic underwater dives for testing hippo3d: recorded dives (generate), a live fake ArduSub with \
+                  injectable faults (vehicle), and a spoofer sending what a misconfigured driver or an attacker would \
+                  on the same link (spoof). Everything is deterministic: the same scenario, seed and options send the \
+                  same messages at the same times from the start (live runs only add the host's timing jitter)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -59,12 +68,31 @@ enum Command {
         /// Also serve the Water Linked DVL TCP JSON protocol here (e.g. 127.0.0.1:16171; port 0: ephemeral).
         #[arg(long, value_name = "HOST:PORT")]
         wl_dvl: Option<String>,
-        /// Fault: drop the link at T seconds for N seconds (T:N).
+        /// Serve the Water Linked DVL (--wl-dvl) in the old json_v1 protocol of firmware before 2.0: no "type",
+        /// "format": "json_v1", no covariance or times of validity, the four beams as "transducers".
+        #[arg(long, requires = "wl_dvl")]
+        wl_json_v1: bool,
+        /// Fault: drop the link at T seconds for N seconds (T:N): nothing sent, everything received discarded.
         #[arg(long, value_name = "T:N")]
         drop_link: Option<String>,
-        /// Fault: stop the DVL at T seconds.
+        /// Fault: stop the DVL at T seconds (for good).
         #[arg(long, value_name = "T")]
         stop_dvl_at: Option<f64>,
+        /// Fault: the DVL loses bottom lock at T seconds for N seconds (T:N): no VISION_POSITION_DELTA (as the
+        /// Water Linked driver sends none), velocity_valid false reports on --wl-dvl, and the motion meanwhile is lost
+        /// (the first delta after covers only the last ping interval).
+        #[arg(long, value_name = "T:N")]
+        dvl_loss: Option<String>,
+        /// Fault: the camera is unplugged at T seconds for N seconds (T:N): no frame is written, and the
+        /// --frames-out directory disappears meanwhile (renamed to DIR.unplugged, then back), as a device node does.
+        #[arg(long, value_name = "T:N")]
+        camera_loss: Option<String>,
+        /// Fault: at T seconds send N malformed frames at once (T:N), in one write (one datagram per 60 kB on UDP):
+        /// in turn a NaN ATTITUDE with a bad checksum, a kilometre DVL delta with a bit flipped, a 10 km depth with a
+        /// zeroed checksum, an unknown message id, a HEARTBEAT cut short, a MAVLink 1 frame with a bad checksum, and
+        /// line noise (the bytes are the same for the same seed).
+        #[arg(long, value_name = "T:N")]
+        malformed_burst: Option<String>,
         /// Fault: reboot the autopilot at T seconds.
         #[arg(long, value_name = "T")]
         reboot_at: Option<f64>,
@@ -78,6 +106,40 @@ enum Command {
         #[arg(long, value_name = "M")]
         world_seed: Option<u64>,
     },
+    /// A second sender on the vehicle's UDP link, sending what a misconfigured driver or an attacker would; prints
+    /// what it sent (JSON) at the end. Every stream runs on its own clock from the start: ATTITUDE turned by 90° in
+    /// yaw from 1/2 and from 255/190 (at --rate-hz each, time_boot_ms like the autopilot's), a HEARTBEAT from 1/2
+    /// claiming to be a PX4 autopilot (1 Hz), SCALED_PRESSURE2 from 1/2 at an absurd depth of about 40 m (10 Hz),
+    /// VISION_POSITION_DELTA from 255/190 of 2 m/s to starboard (5 Hz), and COMMAND_ACKs refusing
+    /// SET_MESSAGE_INTERVAL from both (1 Hz).
+    Spoof {
+        /// udpout:HOST:PORT: the UDP port the companion listens on.
+        #[arg(long)]
+        link: String,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: f64,
+        /// Rate of the spoofed ATTITUDE, hertz (from each of the two senders).
+        #[arg(long, default_value_t = 50.0)]
+        rate_hz: f64,
+        /// Turn this scenario's true attitude (at the same time since start) instead of a level, northward one.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+    },
+}
+
+/// Parses a fault window `T:N` (seconds), naming the flag in errors.
+fn window(flag: &str, text: Option<String>) -> Result<Option<(f64, f64)>> {
+    text.map(|d| -> Result<(f64, f64)> {
+        let (t, n) = d.split_once(':').with_context(|| format!("{flag} takes T:N (seconds)"))?;
+        let (t, n): (f64, f64) =
+            (t.parse().with_context(|| format!("{flag} T"))?, n.parse().with_context(|| format!("{flag} N"))?);
+        if !(t.is_finite() && n.is_finite() && t >= 0.0 && n >= 0.0) {
+            anyhow::bail!("{flag} {d}: T and N must be seconds, ≥ 0");
+        }
+        Ok((t, n))
+    })
+    .transpose()
 }
 
 fn main() -> Result<()> {
@@ -116,8 +178,12 @@ fn main() -> Result<()> {
             duration,
             report,
             wl_dvl,
+            wl_json_v1,
             drop_link,
             stop_dvl_at,
+            dvl_loss,
+            camera_loss,
+            malformed_burst,
             reboot_at,
             malformed_every,
             seed,
@@ -127,17 +193,28 @@ fn main() -> Result<()> {
             let (parsed, _) =
                 Scenario::with_seeds(&text, seed, world_seed).with_context(|| format!("{}", scenario.display()))?;
             let link = Link::parse(&link)?;
-            let drop_link = drop_link
-                .map(|d| -> Result<(f64, f64)> {
-                    let (t, n) = d.split_once(':').context("--drop-link takes T:N (seconds)")?;
-                    Ok((t.parse().context("--drop-link T")?, n.parse().context("--drop-link N")?))
+            let malformed_burst = malformed_burst
+                .map(|d| -> Result<(f64, usize)> {
+                    let (t, n) = d.split_once(':').context("--malformed-burst takes T:N (seconds, frames)")?;
+                    let t: f64 = t.parse().context("--malformed-burst T")?;
+                    anyhow::ensure!(t.is_finite() && t >= 0.0, "--malformed-burst T: seconds, ≥ 0");
+                    Ok((t, n.parse().context("--malformed-burst N (a number of frames)")?))
                 })
                 .transpose()?;
             let options = live::Options {
                 duration_s: duration,
                 frames_out,
                 wl_dvl,
-                faults: live::Faults { drop_link, stop_dvl_at, reboot_at, malformed_every },
+                wl_json_v1,
+                faults: live::Faults {
+                    drop_link: window("--drop-link", drop_link)?,
+                    stop_dvl_at,
+                    reboot_at,
+                    malformed_every,
+                    dvl_loss: window("--dvl-loss", dvl_loss)?,
+                    camera_loss: window("--camera-loss", camera_loss)?,
+                    malformed_burst,
+                },
             };
             let result = live::run(&parsed, &link, &options, |addr| {
                 println!("listening {addr}");
@@ -148,6 +225,15 @@ fn main() -> Result<()> {
             if let Some(path) = report {
                 std::fs::write(&path, &json).with_context(|| format!("writing {}", path.display()))?;
             }
+            Ok(())
+        }
+        Command::Spoof { link, duration, rate_hz, scenario } => {
+            let scenario = scenario
+                .map(|path| Scenario::load(&path).with_context(|| format!("{}", path.display())))
+                .transpose()?;
+            let options = spoof::Options { duration_s: duration, rate_hz, scenario };
+            let sent = spoof::run(&Link::parse(&link)?, &options)?;
+            println!("{}", serde_json::to_string_pretty(&sent)?);
             Ok(())
         }
     }

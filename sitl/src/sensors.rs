@@ -44,6 +44,8 @@ pub(crate) const DROPOUT_STREAM: u64 = 103;
 pub(crate) const BIAS_STREAM: u64 = 104;
 /// Which frames get a bad checksum.
 pub(crate) const LINK_STREAM: u64 = 105;
+/// The bytes of the malformed frames (`vehicle --malformed-burst`).
+pub(crate) const MALFORMED_STREAM: u64 = 106;
 /// Standard gravity, m/s².
 const G: f64 = 9.80665;
 

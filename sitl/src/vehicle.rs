@@ -91,7 +91,7 @@ pub fn fly(s: &Scenario) -> Vec<TruthSample> {
         velocity_body: Vector3::zeros(),
         rates_body: Vector3::zeros(),
     });
-    let limit_steps = (3.0 * 3600.0 / dt) as usize;
+    let limit_steps = (12.0 * 3600.0 / dt) as usize; // a path that never ends: stop after 12 h of dive
     for target in targets {
         loop {
             let to = target - position;

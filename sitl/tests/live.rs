@@ -196,7 +196,7 @@ fn start_vehicle(link: &str, seconds: f64, faults: Faults) -> (String, std::thre
     let (tx, rx) = mpsc::channel();
     let link = Link::parse(link).unwrap();
     let handle = std::thread::spawn(move || {
-        let options = live::Options { duration_s: Some(seconds), frames_out: None, wl_dvl: None, faults };
+        let options = live::Options { duration_s: Some(seconds), faults, ..live::Options::default() };
         live::run(&scenario(), &link, &options, |addr| tx.send(addr.to_string()).unwrap()).unwrap()
     });
     (rx.recv_timeout(Duration::from_secs(10)).unwrap(), handle)
@@ -297,6 +297,7 @@ fn the_water_linked_dvl_protocol_serves_velocity_reports() {
             frames_out: None,
             wl_dvl: Some("127.0.0.1:0".into()),
             faults: Faults { stop_dvl_at: Some(1.6), ..Faults::default() },
+            ..live::Options::default()
         };
         live::run(&scenario(), &Link::parse("udpin:127.0.0.1:0").unwrap(), &options, |a| {
             tx.send(a.to_string()).unwrap()
