@@ -59,6 +59,7 @@ impl Companion {
                     Level::Info,
                     format!("autopilot found: {name}, system {} component {}", from.0, from.1),
                 );
+                self.autopilot_found_us.get_or_insert(t_us);
                 self.start_up(t_us);
                 if !self.started {
                     self.started = true;

@@ -28,6 +28,53 @@ pub struct InputParams {
     /// A DVL gap (bottom lock lost, or deltas refused: no usable message) is bridged by holding the last body velocity
     /// for up to this long; the motion of the rest of a longer gap is lost (and the core's σ grows by it), seconds.
     pub max_dvl_gap_bridge_s: f64,
+    /// Which barometer is the water-pressure (depth) sensor.
+    pub depth_source: DepthSource,
+    /// `auto` takes an instance as the depth sensor once its pressure has spanned this much (a diving vehicle) while
+    /// every other instance spanned less than a third of it, or once it reads `auto_depth_deep_hpa` above the
+    /// surface; hectopascals (100 hPa ≈ 1 m of sea water).
+    pub auto_depth_span_hpa: f64,
+    /// See `auto_depth_span_hpa`: a pressure this far above the surface is water (no hull reaches it), hectopascals.
+    pub auto_depth_deep_hpa: f64,
+}
+
+/// Which of the autopilot's barometers measures the water pressure. ArduPilot sends barometer instance 0, 1 and 2 as
+/// SCALED_PRESSURE, SCALED_PRESSURE2 and SCALED_PRESSURE3, and which one is the external (Bar30-type) sensor depends
+/// on the board: on many BlueROV2s it is SCALED_PRESSURE2, on others SCALED_PRESSURE.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthSource {
+    /// The instance whose pressure behaves like water depth (until one does, the one that varies most).
+    Auto,
+    /// SCALED_PRESSURE (barometer instance 0).
+    ScaledPressure,
+    /// SCALED_PRESSURE2 (instance 1).
+    ScaledPressure2,
+    /// SCALED_PRESSURE3 (instance 2).
+    ScaledPressure3,
+}
+
+/// The SCALED_PRESSURE messages, by barometer instance.
+const PRESSURE_MESSAGES: [(&str, u32); 3] =
+    [("scaled_pressure", 29), ("scaled_pressure2", 137), ("scaled_pressure3", 143)];
+
+impl DepthSource {
+    /// The barometer instance (0, 1, 2) of a fixed source.
+    fn instance(self) -> Option<usize> {
+        match self {
+            Self::Auto => None,
+            Self::ScaledPressure => Some(0),
+            Self::ScaledPressure2 => Some(1),
+            Self::ScaledPressure3 => Some(2),
+        }
+    }
+}
+
+/// What one barometer instance has read so far, hectopascals.
+#[derive(Debug, Clone, Copy)]
+struct PressureSeen {
+    min_hpa: f64,
+    max_hpa: f64,
 }
 
 impl Default for InputParams {
@@ -40,6 +87,9 @@ impl Default for InputParams {
             min_dvl_confidence: 0.0,
             max_speed_mps: 5.0,
             max_dvl_gap_bridge_s: 5.0,
+            depth_source: DepthSource::Auto,
+            auto_depth_span_hpa: 50.0,
+            auto_depth_deep_hpa: 200.0,
         }
     }
 }
@@ -54,6 +104,8 @@ impl InputParams {
         positive("inputs.max_depth_age_s", self.max_depth_age_s)?;
         positive("inputs.max_speed_mps", self.max_speed_mps)?;
         positive("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s)?;
+        positive("inputs.auto_depth_span_hpa", self.auto_depth_span_hpa)?;
+        positive("inputs.auto_depth_deep_hpa", self.auto_depth_deep_hpa)?;
         let c = self.min_dvl_confidence;
         check("inputs.min_dvl_confidence", c, (0.0..=100.0).contains(&c), "must be in [0, 100] percent")
     }
@@ -68,6 +120,11 @@ pub struct InputFuser {
     last_odometry_us: Option<u64>,
     /// The last DVL body velocity, m/s.
     last_velocity_body: Option<Vector3<f64>>,
+    /// Per barometer instance, what it has read.
+    pressures: [Option<PressureSeen>; 3],
+    /// The instance used for depth, and whether `auto` has settled on it.
+    depth_instance: Option<usize>,
+    depth_settled: bool,
     /// DVL gaps bridged, and the time bridged, seconds.
     pub gaps_bridged: usize,
     /// See `gaps_bridged`.
@@ -80,11 +137,14 @@ impl InputFuser {
     /// A fuser with its settings.
     pub fn new(params: InputParams) -> Self {
         Self {
+            depth_instance: params.depth_source.instance(),
+            depth_settled: params.depth_source != DepthSource::Auto,
             params,
             attitude: None,
             depth: None,
             last_odometry_us: None,
             last_velocity_body: None,
+            pressures: [None; 3],
             gaps_bridged: 0,
             bridged_s: 0.0,
             rejected: BTreeMap::new(),
@@ -118,16 +178,9 @@ impl InputFuser {
                 self.attitude = Some((t_us, UnitQuaternion::from_quaternion(q)));
                 None
             }
-            MavMessage::SCALED_PRESSURE2(p) => {
-                let hpa = p.press_abs as f64;
-                if !hpa.is_finite() || !(500.0..=40_000.0).contains(&hpa) {
-                    return self.reject("pressure absurd");
-                }
-                let depth =
-                    (hpa - self.params.surface_pressure_hpa) * 100.0 / (self.params.water_density_kgpm3 * 9.80665);
-                self.depth = Some((t_us, depth));
-                None
-            }
+            MavMessage::SCALED_PRESSURE(p) => self.on_pressure(t_us, 0, p.press_abs),
+            MavMessage::SCALED_PRESSURE2(p) => self.on_pressure(t_us, 1, p.press_abs),
+            MavMessage::SCALED_PRESSURE3(p) => self.on_pressure(t_us, 2, p.press_abs),
             MavMessage::VISION_POSITION_DELTA(d) => {
                 let delta =
                     Vector3::new(d.position_delta[0] as f64, d.position_delta[1] as f64, d.position_delta[2] as f64);
@@ -141,6 +194,71 @@ impl InputFuser {
             }
             _ => None,
         }
+    }
+
+    /// One barometer reading (instance 0, 1 or 2), hectopascals.
+    fn on_pressure(&mut self, t_us: u64, instance: usize, press_abs_hpa: f32) -> Option<OdometryInput> {
+        let hpa = press_abs_hpa as f64;
+        if !hpa.is_finite() || !(500.0..=40_000.0).contains(&hpa) {
+            return self.reject("pressure absurd");
+        }
+        let seen = self.pressures[instance].get_or_insert(PressureSeen { min_hpa: hpa, max_hpa: hpa });
+        seen.min_hpa = seen.min_hpa.min(hpa);
+        seen.max_hpa = seen.max_hpa.max(hpa);
+        if !self.depth_settled {
+            self.choose_depth_instance();
+        }
+        if self.depth_instance == Some(instance) {
+            let depth = (hpa - self.params.surface_pressure_hpa) * 100.0 / (self.params.water_density_kgpm3 * 9.80665);
+            self.depth = Some((t_us, depth));
+        }
+        None
+    }
+
+    /// `auto`: the instance that behaves like water depth settles the choice; until one does, the instance that has
+    /// varied most is used (ties: SCALED_PRESSURE2, the usual BlueROV2 set-up, then the lower instance).
+    fn choose_depth_instance(&mut self) {
+        let span = |p: &Option<PressureSeen>| p.map_or(-1.0, |p| p.max_hpa - p.min_hpa);
+        let water_like = |i: usize| {
+            let Some(p) = self.pressures[i] else { return false };
+            let deep = p.max_hpa - self.params.surface_pressure_hpa >= self.params.auto_depth_deep_hpa;
+            let others_flat =
+                (0..3).filter(|j| *j != i).all(|j| span(&self.pressures[j]) * 3.0 < span(&self.pressures[i]));
+            deep || (span(&self.pressures[i]) >= self.params.auto_depth_span_hpa && others_flat)
+        };
+        if let Some(i) = (0..3).find(|i| water_like(*i)) {
+            self.depth_instance = Some(i);
+            self.depth_settled = true;
+            return;
+        }
+        let best = [1usize, 0, 2].into_iter().filter(|i| self.pressures[*i].is_some()).fold(
+            None::<usize>,
+            |best, i| match best {
+                Some(b) if span(&self.pressures[b]) >= span(&self.pressures[i]) => Some(b),
+                _ => Some(i),
+            },
+        );
+        if best != self.depth_instance {
+            self.depth = None; // another sensor's depth is not this one's
+        }
+        self.depth_instance = best;
+    }
+
+    /// The barometer used for depth: its message name (`scaled_pressure`, `scaled_pressure2`, `scaled_pressure3`)
+    /// and whether it is settled (fixed in the parameters, or recognised by `auto`); `None` before any pressure.
+    pub fn depth_source(&self) -> Option<(&'static str, bool)> {
+        let i = self.depth_instance?;
+        self.pressures[i].is_some().then_some((PRESSURE_MESSAGES[i].0, self.depth_settled))
+    }
+
+    /// The MAVLink message id whose rate to request for depth: the chosen instance's, SCALED_PRESSURE2 before any.
+    pub fn depth_message_id(&self) -> u32 {
+        PRESSURE_MESSAGES[self.depth_instance.unwrap_or(1)].1
+    }
+
+    /// The range of pressure the depth sensor has read, hectopascals.
+    pub fn depth_range_hpa(&self) -> Option<(f64, f64)> {
+        self.pressures[self.depth_instance?].map(|p| (p.min_hpa, p.max_hpa))
     }
 
     /// Takes one DVL measurement received at `t_us`: the body-frame (FRD) translation `delta` (m) over the
@@ -196,6 +314,11 @@ impl InputFuser {
             bridged_s,
             lost_s,
         })
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &InputParams {
+        &self.params
     }
 
     /// The last DVL body velocity (FRD, m/s), for propagating the pose between odometry samples.

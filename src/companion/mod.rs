@@ -110,7 +110,18 @@ pub struct CompanionStats {
     pub output_stops: usize,
     /// Origin set by us (command or message).
     pub origin_sets: usize,
+    /// Messages ignored because of who sent them, by message and source (`ATTITUDE from 1/154`): attitude, depth and
+    /// COMMAND_ACK from anyone but the autopilot's component, DVL deltas from outside `dvl_components`, anything
+    /// from another system, and inputs heard before the autopilot's HEARTBEAT.
+    pub ignored: BTreeMap<String, usize>,
+    /// The barometer used for depth (`scaled_pressure`, `scaled_pressure2` or `scaled_pressure3`), if any.
+    pub depth_source: Option<String>,
+    /// Streams needed for navigation that never arrived (filled by [`Companion::missing_inputs`]).
+    pub missing_inputs: Vec<String>,
 }
+
+/// At most this many distinct sources are counted in `ignored`; the rest are counted together.
+const MAX_IGNORED_SOURCES: usize = 64;
 
 /// The companion: protocol state, input fusion, the SLAM and the output.
 pub struct Companion {
@@ -137,6 +148,12 @@ pub struct Companion {
     pending_jump: Vector3<f64>,
     rejections_logged: BTreeMap<&'static str, usize>,
     distance_m: f64,
+    first_tick_us: Option<u64>,
+    autopilot_found_us: Option<u64>,
+    attitude_heard: bool,
+    dvl_heard: bool,
+    missing_reported: bool,
+    depth_reported: Option<(&'static str, bool)>,
     outgoing: Vec<(MavHeader, MavMessage)>,
     events: Vec<Event>,
     published: Vec<Published>,
@@ -199,6 +216,12 @@ impl Companion {
             pending_jump: Vector3::zeros(),
             rejections_logged: BTreeMap::new(),
             distance_m: 0.0,
+            first_tick_us: None,
+            autopilot_found_us: None,
+            attitude_heard: false,
+            dvl_heard: false,
+            missing_reported: false,
+            depth_reported: None,
             outgoing: Vec::new(),
             events: Vec::new(),
             published: Vec::new(),
@@ -224,6 +247,11 @@ impl Companion {
             AutopilotChoice::Px4 => Autopilot::Px4,
             AutopilotChoice::Auto => self.autopilot.map_or(Autopilot::ArduPilot, |a| a.kind),
         }
+    }
+
+    /// The autopilot's (system, component), once its HEARTBEAT has been heard.
+    pub fn autopilot_id(&self) -> Option<(u8, u8)> {
+        self.autopilot.map(|a| (a.system_id, a.component_id))
     }
 
     /// The vehicle's system id (1 until the autopilot is heard).
@@ -288,6 +316,7 @@ impl Companion {
                 }));
             }
             MavMessage::COMMAND_ACK(ack) if self.is_autopilot(from) => self.on_ack(t_us, ack.command, ack.result),
+            MavMessage::COMMAND_ACK(_) => self.ignore(message, from),
             MavMessage::GPS_GLOBAL_ORIGIN(_) if self.is_autopilot(from) => {
                 if self.options.origin.is_some() && self.origin != OriginState::Known {
                     self.event(t_us, Level::Info, "the autopilot has a global origin".into());
@@ -297,26 +326,134 @@ impl Companion {
             MavMessage::VISION_POSITION_DELTA(_) if self.options.dvl == DvlSource::Direct => {}
             MavMessage::ATTITUDE(_)
             | MavMessage::ATTITUDE_QUATERNION(_)
+            | MavMessage::SCALED_PRESSURE(_)
             | MavMessage::SCALED_PRESSURE2(_)
-            | MavMessage::VISION_POSITION_DELTA(_) => {
-                if self.autopilot.is_some_and(|a| a.system_id != from.0) {
-                    return; // another vehicle's
+            | MavMessage::SCALED_PRESSURE3(_) => {
+                if !self.is_autopilot(from) {
+                    self.ignore(message, from);
+                    return;
                 }
                 if let MavMessage::ATTITUDE(a) = message {
                     self.on_boot_time(t_us, from, a.time_boot_ms);
                 }
-                let odometry = self.fuser.on_message(t_us, message);
-                self.log_rejections(t_us);
-                if let Some(odometry) = odometry {
-                    self.step(odometry);
+                self.attitude_heard |= matches!(message, MavMessage::ATTITUDE(_) | MavMessage::ATTITUDE_QUATERNION(_));
+                self.fuse(t_us, message);
+                self.watch_depth_source(t_us);
+            }
+            MavMessage::VISION_POSITION_DELTA(_) => {
+                if !self.is_dvl(from) {
+                    self.ignore(message, from);
+                    return;
                 }
+                self.dvl_heard = true;
+                self.fuse(t_us, message);
             }
             _ => {}
         }
     }
 
+    fn fuse(&mut self, t_us: u64, message: &MavMessage) {
+        let odometry = self.fuser.on_message(t_us, message);
+        self.log_rejections(t_us);
+        if let Some(odometry) = odometry {
+            self.step(odometry);
+        }
+    }
+
+    /// Whether `from` may send DVL deltas: the vehicle's system, and a configured component if any are configured.
+    fn is_dvl(&self, from: (u8, u8)) -> bool {
+        let components = &self.params.dvl_components;
+        self.autopilot.is_some_and(|a| a.system_id == from.0) && (components.is_empty() || components.contains(&from.1))
+    }
+
+    /// Counts a message ignored because of its sender.
+    fn ignore(&mut self, message: &MavMessage, from: (u8, u8)) {
+        use mavlink::Message;
+        let name = message.message_name();
+        let key = if self.autopilot.is_none() {
+            format!("{name} before the autopilot's HEARTBEAT")
+        } else {
+            format!("{name} from {}/{}", from.0, from.1)
+        };
+        if self.stats.ignored.len() < MAX_IGNORED_SOURCES || self.stats.ignored.contains_key(&key) {
+            *self.stats.ignored.entry(key).or_default() += 1;
+        } else {
+            *self.stats.ignored.entry("other sources".into()).or_default() += 1;
+        }
+    }
+
+    /// Tells when the depth sensor is chosen (or `auto` changes its mind), and asks for its rate.
+    fn watch_depth_source(&mut self, t_us: u64) {
+        let source = self.fuser.depth_source();
+        if source == self.depth_reported {
+            return;
+        }
+        let requested_before = self.depth_reported.map(|(name, _)| name);
+        self.depth_reported = source;
+        let Some((name, settled)) = source else { return };
+        self.stats.depth_source = Some(name.to_string());
+        if settled && self.params_depth_auto() {
+            let span = self.fuser.depth_range_hpa().map_or(String::new(), |(lo, hi)| format!(": {lo:.0}–{hi:.0} hPa"));
+            self.event(
+                t_us,
+                Level::Info,
+                format!("depth from {} (auto: its pressure behaves like water depth{span})", name.to_uppercase()),
+            );
+        }
+        if requested_before != Some(name) && self.autopilot_connected() {
+            self.queue_intervals();
+        }
+    }
+
+    fn params_depth_auto(&self) -> bool {
+        self.fuser.params().depth_source == self::inputs::DepthSource::Auto
+    }
+
+    /// The streams needed for navigation that have not been heard (all of them are needed but depth, without which
+    /// the SLAM navigates on DVL and attitude alone). Also recorded in `stats.missing_inputs`.
+    pub fn missing_inputs(&mut self) -> Vec<String> {
+        let mut missing = Vec::new();
+        if self.autopilot.is_none() {
+            missing.push("no autopilot HEARTBEAT (ArduPilot or PX4) in this session: nothing was sent".to_string());
+        } else {
+            if !self.attitude_heard {
+                missing.push("no attitude (ATTITUDE) from the autopilot: nothing to navigate on".to_string());
+            }
+            if self.fuser.depth_source().is_none() {
+                missing.push(
+                    "no depth sensor found (no SCALED_PRESSURE, SCALED_PRESSURE2 or SCALED_PRESSURE3 from the autopilot): depth from DVL alone"
+                        .to_string(),
+                );
+            }
+        }
+        if !self.dvl_heard {
+            missing.push(match self.options.dvl {
+                DvlSource::Direct => "no DVL velocity from the Water Linked DVL: nothing to navigate on".to_string(),
+                _ => "no DVL velocity (VISION_POSITION_DELTA) in this session: nothing to navigate on".to_string(),
+            });
+        }
+        self.stats.missing_inputs = missing.clone();
+        missing
+    }
+
+    /// Live: once, `missing_input_after_s` after start (or after the autopilot was found), says what is missing.
+    fn report_missing(&mut self, t_us: u64) {
+        if self.missing_reported {
+            return;
+        }
+        let since = self.autopilot_found_us.or(self.first_tick_us).unwrap_or(t_us);
+        if t_us.saturating_sub(since) < us(self.params.missing_input_after_s) {
+            return;
+        }
+        self.missing_reported = true;
+        for text in self.missing_inputs() {
+            self.event(t_us, Level::Warning, text);
+        }
+    }
+
     /// A body-frame (FRD) DVL translation `delta_m` over `dt_s` from a directly connected DVL, received at `t_us`.
     pub fn on_dvl(&mut self, t_us: u64, delta_m: Vector3<f64>, dt_s: f64) {
+        self.dvl_heard = true;
         let odometry = self.fuser.on_dvl_delta(t_us, delta_m, dt_s);
         self.log_rejections(t_us);
         if let Some(odometry) = odometry {
@@ -326,6 +463,7 @@ impl Companion {
 
     /// A report from a direct DVL that it has no bottom lock (counted; nothing is integrated).
     pub fn on_dvl_invalid(&mut self, t_us: u64) {
+        self.dvl_heard = true;
         *self.fuser_rejected("dvl velocity invalid") += 1;
         self.log_rejections(t_us);
     }
@@ -370,6 +508,8 @@ impl Companion {
     /// Advances the clock to `t_us`: heartbeats, command retries, rate re-assertion, link-loss detection and the
     /// estimates due. Call it often (live: every few milliseconds; replay: before every record).
     pub fn tick(&mut self, t_us: u64) {
+        self.first_tick_us.get_or_insert(t_us);
+        self.report_missing(t_us);
         self.heartbeat_due(t_us);
         self.watch_autopilot(t_us);
         self.publish_due(t_us);

@@ -28,7 +28,7 @@ pub struct CompanionParams {
     pub command_attempts: u32,
     /// Requested ATTITUDE rate, hertz.
     pub attitude_rate_hz: f64,
-    /// Requested SCALED_PRESSURE2 (depth) rate, hertz.
+    /// Requested rate of the depth sensor's SCALED_PRESSURE message (`inputs.depth_source`), hertz.
     pub pressure_rate_hz: f64,
     /// Requested DISTANCE_SENSOR (altitude) rate, hertz.
     pub distance_sensor_rate_hz: f64,
@@ -46,6 +46,12 @@ pub struct CompanionParams {
     pub reset_min_interval_s: f64,
     /// Also send ODOMETRY (331), frame LOCAL_FRD (20) → BODY_FRD (12).
     pub send_odometry: bool,
+    /// VISION_POSITION_DELTA is taken from these components of the vehicle's system only; empty: from any of its
+    /// components (attitude, depth and COMMAND_ACK always come from the autopilot's own component).
+    pub dvl_components: Vec<u8>,
+    /// A stream needed for navigation (attitude, depth, DVL) that has not arrived this long after the autopilot was
+    /// found is reported missing, in the events and the summary, seconds.
+    pub missing_input_after_s: f64,
 }
 
 impl Default for CompanionParams {
@@ -68,6 +74,8 @@ impl Default for CompanionParams {
             reset_jump_sigmas: 2.0,
             reset_min_interval_s: 2.0,
             send_odometry: false,
+            dvl_components: Vec::new(),
+            missing_input_after_s: 10.0,
         }
     }
 }
@@ -89,6 +97,7 @@ impl CompanionParams {
         positive("companion.command_timeout_s", self.command_timeout_s)?;
         positive("companion.attitude_rate_hz", self.attitude_rate_hz)?;
         positive("companion.pressure_rate_hz", self.pressure_rate_hz)?;
+        positive("companion.missing_input_after_s", self.missing_input_after_s)?;
         positive("companion.distance_sensor_rate_hz", self.distance_sensor_rate_hz)?;
         positive("companion.max_propagation_s", self.max_propagation_s)?;
         positive("companion.max_position_sigma_m", self.max_position_sigma_m)?;

@@ -92,10 +92,10 @@ impl Companion {
         self.pump_commands(t_us);
     }
 
-    fn queue_intervals(&mut self) {
+    pub(super) fn queue_intervals(&mut self) {
         for (message_id, hz) in [
             (30, self.params.attitude_rate_hz),
-            (137, self.params.pressure_rate_hz),
+            (self.fuser.depth_message_id(), self.params.pressure_rate_hz),
             (132, self.params.distance_sensor_rate_hz),
         ] {
             let command = Command::SetInterval { message_id, interval_us: (1e6 / hz) as f32 };

@@ -18,7 +18,8 @@ use tokio::sync::mpsc;
 /// A link address as rust-mavlink writes it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LinkAddr {
-    /// `udpin:HOST:PORT`: bind here, answer whoever sent last.
+    /// `udpin:HOST:PORT`: bind here; answer the autopilot at the address its HEARTBEAT came from (set by the caller
+    /// with [`Link::set_peer`]), or whoever sent last until then.
     UdpIn(String),
     /// `udpout:HOST:PORT`: send here from an ephemeral port.
     UdpOut(String),
@@ -90,8 +91,13 @@ impl std::fmt::Display for LinkAddr {
 /// What a link reports.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LinkEvent {
-    /// Bytes received.
-    Bytes(Vec<u8>),
+    /// Bytes received, with the datagram's source on a UDP link.
+    Bytes {
+        /// The bytes.
+        bytes: Vec<u8>,
+        /// Where a datagram came from (`udpin`, `udpout`); `None` on a stream.
+        from: Option<SocketAddr>,
+    },
     /// A connection came up (TCP, serial), with a description.
     Up(String),
     /// A connection went down, with the reason.
@@ -132,6 +138,7 @@ pub struct Link {
     /// The local address of a socket link (useful with port 0).
     pub local_addr: Option<SocketAddr>,
     dropped: Arc<AtomicUsize>,
+    peer: Arc<std::sync::Mutex<Option<SocketAddr>>>,
 }
 
 const EVENT_QUEUE: usize = 1024;
@@ -144,11 +151,12 @@ impl Link {
         let (tx, frames) = mpsc::channel::<Vec<u8>>(SEND_QUEUE);
         let name = addr.to_string();
         let open_err = |e| LinkError::Open(name.clone(), e);
+        let peer = Arc::new(std::sync::Mutex::new(None));
         let local_addr = match addr {
             LinkAddr::UdpIn(a) => {
                 let socket = UdpSocket::bind(a.as_str()).await.map_err(open_err)?;
                 let local = socket.local_addr().ok();
-                tokio::spawn(udp_task(socket, None, frames, events_tx, clock));
+                tokio::spawn(udp_task(socket, None, peer.clone(), frames, events_tx, clock));
                 local
             }
             LinkAddr::UdpOut(a) => {
@@ -160,7 +168,7 @@ impl Link {
                 let bind = if target.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
                 let socket = UdpSocket::bind(bind).await.map_err(open_err)?;
                 let local = socket.local_addr().ok();
-                tokio::spawn(udp_task(socket, Some(target), frames, events_tx, clock));
+                tokio::spawn(udp_task(socket, Some(target), peer.clone(), frames, events_tx, clock));
                 local
             }
             LinkAddr::TcpIn(a) => {
@@ -181,7 +189,19 @@ impl Link {
                 None
             }
         };
-        Ok(Self { events, tx, local_addr, dropped: Arc::new(AtomicUsize::new(0)) })
+        Ok(Self { events, tx, local_addr, dropped: Arc::new(AtomicUsize::new(0)), peer })
+    }
+
+    /// `udpin`: from now on, send to `peer` only (the autopilot's address, learned from its HEARTBEAT), not to
+    /// whoever sent last: on a link with several senders (a GCS, a router's other endpoints, a spoofer) the
+    /// estimates must reach the vehicle. No effect on other links.
+    pub fn set_peer(&self, peer: SocketAddr) {
+        *self.peer.lock().unwrap_or_else(|p| p.into_inner()) = Some(peer);
+    }
+
+    /// The address set with [`Link::set_peer`].
+    pub fn peer(&self) -> Option<SocketAddr> {
+        *self.peer.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Queues one frame; drops it (counted) when the queue is full or the link has ended.
@@ -235,6 +255,7 @@ fn deliver(events: &mpsc::Sender<(u64, LinkEvent)>, clock: &Clock, event: LinkEv
 async fn udp_task(
     socket: UdpSocket,
     mut peer: Option<SocketAddr>,
+    pinned: Arc<std::sync::Mutex<Option<SocketAddr>>>,
     mut frames: mpsc::Receiver<Vec<u8>>,
     events: mpsc::Sender<(u64, LinkEvent)>,
     clock: Clock,
@@ -246,9 +267,9 @@ async fn udp_task(
             received = socket.recv_from(&mut buf) => match received {
                 Ok((n, from)) => {
                     if !fixed {
-                        peer = Some(from); // udpin answers whoever sent last
+                        peer = Some(from); // udpin: whoever sent last, until the autopilot is pinned
                     }
-                    if !deliver(&events, &clock, LinkEvent::Bytes(buf[..n].to_vec())) {
+                    if !deliver(&events, &clock, LinkEvent::Bytes { bytes: buf[..n].to_vec(), from: Some(from) }) {
                         return;
                     }
                 }
@@ -256,7 +277,8 @@ async fn udp_task(
             },
             frame = frames.recv() => match frame {
                 Some(frame) => {
-                    if let Some(peer) = peer {
+                    let pinned = if fixed { None } else { *pinned.lock().unwrap_or_else(|p| p.into_inner()) };
+                    if let Some(peer) = pinned.or(peer) {
                         if let Err(e) = socket.send_to(&frame, peer).await {
                             tracing::debug!("udp send to {peer}: {e}");
                         }
@@ -287,7 +309,7 @@ async fn serve_stream(
             read = reader.read(&mut buf) => match read {
                 Ok(0) => break "closed by peer".to_string(),
                 Ok(n) => {
-                    if !deliver(events, clock, LinkEvent::Bytes(buf[..n].to_vec())) {
+                    if !deliver(events, clock, LinkEvent::Bytes { bytes: buf[..n].to_vec(), from: None }) {
                         return false;
                     }
                 }
@@ -402,7 +424,7 @@ fn serial_thread(
                 match std::io::Read::read(&mut reader, &mut buf) {
                     Ok(0) => {}
                     Ok(n) => {
-                        if !deliver(&events_r, &clock, LinkEvent::Bytes(buf[..n].to_vec())) {
+                        if !deliver(&events_r, &clock, LinkEvent::Bytes { bytes: buf[..n].to_vec(), from: None }) {
                             break;
                         }
                     }

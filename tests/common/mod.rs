@@ -31,3 +31,19 @@ pub fn generate(name: &str, tag: &str, frames: bool) -> PathBuf {
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     out
 }
+
+/// A UDP port on loopback that was free a moment ago (bound to port 0, read, released), for a listener the test
+/// starts next.
+pub fn free_udp_port() -> u16 {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    socket.local_addr().unwrap().port()
+}
+
+/// `hippo3d map FILE --json`: what a dive log holds, or a panic saying why it cannot be read.
+pub fn dive_log_summary(path: &Path) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_hippo3d")).arg("map").arg(path).arg("--json").output().unwrap();
+    assert!(out.status.success(), "hippo3d map {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("hippo3d map {} printed no JSON ({e}): {}", path.display(), String::from_utf8_lossy(&out.stdout))
+    })
+}
