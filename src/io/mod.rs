@@ -8,10 +8,12 @@
 //! - [`water_linked`]: the Water Linked DVL's TCP JSON reports.
 //! - [`camera`]: camera sources (V4L2, video file, RTSP, GStreamer, `dir:`), reopened with back-off.
 //! - [`tum`]: trajectories in the TUM format (`t x y z qx qy qz qw`).
-//! - [`dive_log`]: the MCAP dive log for Foxglove.
+//! - [`dive_log`]: the dive log for Foxglove (MCAP through the Foxglove SDK), and its topics' live view.
+//! - [`foxglove_live`]: the live view's WebSocket server (Foxglove SDK), off the navigation loop.
 
 pub mod camera;
 pub mod dive_log;
+pub mod foxglove_live;
 pub mod frames;
 pub mod link;
 pub mod tlog;

@@ -1,12 +1,17 @@
 //! `hippo3d map FILE.mcap`: what a dive log holds (duration, topics and counts, the final experience map), read with
-//! the `mcap` crate; a file whose writer was killed is read up to its last whole chunk. The final map exports to
-//! JSON and the published trajectory to TUM.
+//! the `mcap` crate and decoded with the Foxglove SDK's protobuf types; a file whose writer was killed is read up to
+//! its last whole chunk. The map is what Foxglove would show at the end: the last snapshot with the increments
+//! after it. The final map exports to JSON and the published trajectory to TUM.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use foxglove::messages::{Log, Pose, PoseInFrame, SceneEntity, SceneUpdate};
+use prost::Message;
 use serde::Serialize;
+
+use crate::io::dive_log::scene;
 
 use crate::io::tum::Stamped;
 
@@ -49,6 +54,8 @@ pub struct LogSummary {
     pub loop_closures: usize,
     /// Loop-closure events logged.
     pub loop_closure_events: usize,
+    /// Messages of the map, event and pose topics that did not decode.
+    pub undecodable: usize,
     /// The final map.
     #[serde(skip)]
     pub map: MapExport,
@@ -57,13 +64,52 @@ pub struct LogSummary {
     pub trajectory: Vec<Stamped>,
 }
 
-fn xyz(v: &serde_json::Value) -> [f64; 3] {
-    ["x", "y", "z"].map(|k| v[k].as_f64().unwrap_or(f64::NAN))
+fn xyz(p: &foxglove::messages::Point3) -> [f64; 3] {
+    [p.x, p.y, p.z]
 }
 
-fn pairs(points: &serde_json::Value) -> Vec<[[f64; 3]; 2]> {
-    let points: Vec<[f64; 3]> = points.as_array().map(|a| a.iter().map(xyz).collect()).unwrap_or_default();
-    points.chunks_exact(2).map(|p| [p[0], p[1]]).collect()
+/// A line list's segments: consecutive pairs of its points, or of the points its indices name.
+fn pairs(line: &foxglove::messages::LinePrimitive) -> Vec<[[f64; 3]; 2]> {
+    if line.indices.is_empty() {
+        return line.points.chunks_exact(2).map(|p| [xyz(&p[0]), xyz(&p[1])]).collect();
+    }
+    let at = |i: u32| line.points.get(i as usize).map(xyz);
+    line.indices.chunks_exact(2).filter_map(|p| Some([at(p[0])?, at(p[1])?])).collect()
+}
+
+/// A scene topic's entities as Foxglove shows them after a message: deletions first, then entities by id.
+fn apply(scene: &mut BTreeMap<String, SceneEntity>, update: SceneUpdate) {
+    use foxglove::messages::scene_entity_deletion::Type;
+    for deletion in update.deletions {
+        if deletion.r#type == Type::All as i32 {
+            scene.clear();
+        } else {
+            scene.remove(&deletion.id);
+        }
+    }
+    for entity in update.entities {
+        scene.insert(entity.id.clone(), entity);
+    }
+}
+
+/// The map shown by the experience map's entities (a snapshot and the increments since).
+fn map_of(scene: &BTreeMap<String, SceneEntity>) -> MapExport {
+    let mut map = MapExport::default();
+    let kind = |id: &str| id.split('/').next().unwrap_or_default().to_string();
+    // Entities sort by id; increments (`base/n`) are put in the order they were made.
+    let mut entities: Vec<&SceneEntity> = scene.values().collect();
+    entities.sort_by_key(|e| (e.id.split('/').nth(1).and_then(|n| n.parse::<u64>().ok()).unwrap_or(0), e.id.clone()));
+    for entity in entities {
+        match kind(&entity.id).as_str() {
+            scene::EXPERIENCES => map
+                .experiences
+                .extend(entity.spheres.iter().filter_map(|s| s.pose.and_then(|p| p.position)).map(|v| [v.x, v.y, v.z])),
+            scene::ODOMETRY_LINKS => map.odometry_links.extend(entity.lines.iter().flat_map(pairs)),
+            scene::LOOP_CLOSURES => map.loop_closure_links.extend(entity.lines.iter().flat_map(pairs)),
+            _ => {}
+        }
+    }
+    map
 }
 
 /// Reads a dive log.
@@ -75,9 +121,10 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
     let mut topics: BTreeMap<String, TopicSummary> = BTreeMap::new();
     let mut last_time: BTreeMap<String, u64> = BTreeMap::new();
     let (mut first, mut last) = (u64::MAX, 0u64);
-    let mut last_map = None;
+    let mut scene = BTreeMap::new();
     let mut loop_closure_events = 0;
     let mut trajectory = Vec::new();
+    let mut undecodable = 0;
     for message in stream {
         // A file cut mid-chunk ends with an error: everything before it is kept.
         let Ok(message) = message else { break };
@@ -91,36 +138,29 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         }
         first = first.min(message.log_time);
         last = last.max(message.log_time);
+        let data: &[u8] = &message.data;
         match topic.as_str() {
-            "/hippo3d/experience_map" => last_map = Some(message.data.into_owned()),
-            "/hippo3d/events" => {
-                let v: serde_json::Value = serde_json::from_slice(&message.data).unwrap_or_default();
-                loop_closure_events +=
-                    usize::from(v["message"].as_str().is_some_and(|m| m.starts_with("loop closure")));
-            }
-            "/hippo3d/pose" => {
-                let v: serde_json::Value = serde_json::from_slice(&message.data).unwrap_or_default();
-                let p = xyz(&v["pose"]["position"]);
-                let q = &v["pose"]["orientation"];
-                let [qx, qy, qz, qw] = ["x", "y", "z", "w"].map(|k| q[k].as_f64().unwrap_or(0.0));
-                let rotation = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
-                let pose = nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(p[0], p[1], p[2]), rotation);
-                trajectory.push((message.log_time / 1000, pose));
-            }
+            "/hippo3d/experience_map" => match SceneUpdate::decode(data) {
+                Ok(update) => apply(&mut scene, update),
+                Err(_) => undecodable += 1,
+            },
+            "/hippo3d/events" => match Log::decode(data) {
+                Ok(log) => loop_closure_events += usize::from(log.message.starts_with("loop closure")),
+                Err(_) => undecodable += 1,
+            },
+            "/hippo3d/pose" => match PoseInFrame::decode(data) {
+                Ok(PoseInFrame { pose: Some(Pose { position: Some(p), orientation: Some(q) }), .. }) => {
+                    let rotation =
+                        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
+                    let pose = nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(p.x, p.y, p.z), rotation);
+                    trajectory.push((message.log_time / 1000, pose));
+                }
+                _ => undecodable += 1,
+            },
             _ => {}
         }
     }
-    let mut map = MapExport::default();
-    if let Some(data) = last_map {
-        let v: serde_json::Value = serde_json::from_slice(&data).context("the experience map message")?;
-        let entity = &v["entities"][0];
-        map.experiences = entity["spheres"]
-            .as_array()
-            .map(|a| a.iter().map(|s| xyz(&s["pose"]["position"])).collect())
-            .unwrap_or_default();
-        map.odometry_links = pairs(&entity["lines"][0]["points"]);
-        map.loop_closure_links = pairs(&entity["lines"][1]["points"]);
-    }
+    let map = map_of(&scene);
     Ok(LogSummary {
         finished,
         duration_s: if last >= first { (last - first) as f64 * 1e-9 } else { 0.0 },
@@ -129,6 +169,7 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         links: map.odometry_links.len() + map.loop_closure_links.len(),
         loop_closures: map.loop_closure_links.len(),
         loop_closure_events,
+        undecodable,
         map,
         trajectory,
     })
