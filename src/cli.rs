@@ -58,6 +58,55 @@ pub enum Bench {
     PlaceRecognition(PlaceRecognitionArgs),
     /// The paper's Case Study One: template-id views with wrong templates, noisy odometry, known truth.
     CaseStudyOne(CaseStudyOneArgs),
+    /// A long generated dive replayed as on the vehicle: resident memory, SLAM step time (median, p99), map size
+    /// and the correction's cost at each simulated hour.
+    Soak(SoakArgs),
+    /// Simulated dives (quay, reef, sand, pipeline) generated or reused, replayed with their frames and scored
+    /// against the truth: ATE vs dead reckoning, closures and false closures, recovery after each lock loss.
+    Dives(DivesArgs),
+}
+
+/// `bench dives`.
+#[derive(Args)]
+pub struct DivesArgs {
+    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-2; with --held-out, 101-110).
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// Run the held-out seeds (README), on which no parameter was chosen.
+    #[arg(long)]
+    pub held_out: bool,
+    /// Scenarios of sitl/scenarios/, comma-separated.
+    #[arg(long, default_value = "quay,reef,sand,pipeline-dives")]
+    pub scenarios: String,
+    /// Where the generated dives are kept (and reused).
+    #[arg(long, default_value = "dives/bench")]
+    pub dives: PathBuf,
+    /// Parameter file (default: the built-in defaults).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Print `runs` and `summary` as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `bench soak`.
+#[derive(Args)]
+pub struct SoakArgs {
+    /// Hours of dive.
+    #[arg(long, default_value_t = 4.0)]
+    pub hours: f64,
+    /// The scenario (its laps are set to fill the hours).
+    #[arg(long, default_value = "sitl/scenarios/soak.toml")]
+    pub scenario: PathBuf,
+    /// Where the generated dive is kept (and reused).
+    #[arg(long, default_value = "dives/soak")]
+    pub dive: PathBuf,
+    /// Parameter file (default: the built-in defaults).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Print the result as one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Run on the vehicle: read the autopilot's link, run Hippo 3D, send VISION_POSITION_ESTIMATE (until
@@ -92,6 +141,15 @@ pub struct RunArgs {
     /// Write the dive log (MCAP, for Foxglove) here; SIGINT/SIGTERM finish it.
     #[arg(long)]
     pub mcap: Option<PathBuf>,
+    /// Serve the dive log's topics live to the Foxglove app on HOST:PORT (WebSocket), e.g. the companion's tether
+    /// address 192.168.2.2:8765. Off by default; a slow viewer loses messages, the navigation never waits.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
+    /// MAVLink 2 signing: the key shared with the autopilot, in a file (64 hex digits, or a passphrase whose SHA-256
+    /// is the key, as MAVProxy and QGroundControl make it). Unsigned and badly signed frames are then refused (and
+    /// counted), and everything sent is signed.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
     /// Stop by itself after this many seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -126,6 +184,10 @@ pub struct ReplayArgs {
     /// Write the dive log (MCAP, for Foxglove) here.
     #[arg(long)]
     pub mcap: Option<PathBuf>,
+    /// Serve the dive log's topics live to the Foxglove app on HOST:PORT (WebSocket); with --realtime, as the dive
+    /// went.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
     /// ardupilot, px4, or auto: whose covariance encoding to use.
     #[arg(long, default_value = "auto")]
     pub autopilot: String,

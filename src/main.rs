@@ -8,10 +8,11 @@ use clap::Parser;
 use cli::{Bench, Cli, Command, Vocab};
 use hippo3d::companion::{CompanionOptions, GeoOrigin};
 use hippo3d::io::camera::CameraSource;
+use hippo3d::io::frames::Signing;
 use hippo3d::io::link::LinkAddr;
 use hippo3d::replay::{ReplayOptions, ReplayTargets};
 use hippo3d::run::RunOptions;
-use hippo3d::tools::{case_study_one, demo, eval, map_summary, vision_tools};
+use hippo3d::tools::{bench_dives, case_study_one, demo, eval, map_summary, soak, vision_tools};
 use hippo3d::vision::vocabulary::TrainOptions;
 
 fn main() -> Result<()> {
@@ -27,6 +28,21 @@ fn main() -> Result<()> {
         Command::Map(args) => map(args),
         Command::Vocab { vocab: Vocab::Train(args) } => train_vocabulary(args),
         Command::Bench { bench: Bench::PlaceRecognition(args) } => place_recognition(args),
+        Command::Bench { bench: Bench::Dives(a) } => {
+            let params = cli::load_params(a.params.as_deref())?;
+            let default = if a.held_out { "101-110" } else { bench_dives::DEVELOPMENT_SEEDS };
+            let seeds =
+                case_study_one::parse_seeds(a.seeds.as_deref().unwrap_or(default)).map_err(anyhow::Error::msg)?;
+            let scenarios: Vec<String> = a.scenarios.split(',').map(|s| s.trim().to_string()).collect();
+            let scenarios_dir = std::path::Path::new("sitl/scenarios");
+            let result = bench_dives::run(&params, scenarios_dir, &scenarios, &seeds, a.held_out, &a.dives)?;
+            print(a.json, &result, || result.text())
+        }
+        Command::Bench { bench: Bench::Soak(a) } => {
+            let params = cli::load_params(a.params.as_deref())?;
+            let result = soak::run(&params, &a.scenario, &a.dive, a.hours)?;
+            print(a.json, &result, || result.text())
+        }
         Command::Bench { bench: Bench::CaseStudyOne(a) } => {
             case_study_one::bench(&a.seeds, a.wrong_template_rate, &a.params, a.json, a.plot.as_deref())
         }
@@ -62,6 +78,12 @@ fn run(a: cli::RunArgs) -> Result<()> {
         duration_s: a.duration,
         camera: a.camera.as_deref().map(CameraSource::parse).transpose()?,
         mcap: a.mcap,
+        foxglove: a.foxglove,
+        signing: a
+            .signing_key
+            .as_deref()
+            .map(|path| Signing::key_from_file(path).map(|key| Signing::new(key, 0)))
+            .transpose()?,
     };
     let summary = hippo3d::run::run(&params, options)?;
     print(a.json, &summary, || summary.text())
@@ -80,6 +102,7 @@ fn replay(a: cli::ReplayArgs) -> Result<()> {
         send: a.send.as_deref().map(LinkAddr::parse).transpose()?,
         trajectory: a.trajectory,
         dead_reckoning: a.dead_reckoning,
+        foxglove: a.foxglove,
     };
     let summary = hippo3d::replay::replay_command(&a.tlog, &params, options, targets)?;
     print(a.json, &summary, || summary.text(&a.tlog))

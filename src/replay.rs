@@ -68,6 +68,12 @@ pub struct ReplaySummary {
     pub interrupted: bool,
     /// Log time / wall time.
     pub real_time_factor: f64,
+    /// The barometer used for depth (`scaled_pressure`, `scaled_pressure2`, `scaled_pressure3`), if any.
+    pub depth_source: Option<String>,
+    /// Streams needed for navigation that are not in the log, said plainly.
+    pub missing_inputs: Vec<String>,
+    /// Messages ignored because of who sent them, by message and source.
+    pub ignored: BTreeMap<String, usize>,
 }
 
 /// Record stamps may step back this far (µs) …
@@ -315,11 +321,15 @@ pub fn replay(
         collect(&mut companion, sink, t_us, &mut output)?;
         sink.finish(t_us, &companion)?;
     }
+    summary.missing_inputs = companion.missing_inputs();
+    summary.depth_source = companion.stats.depth_source.clone();
+    summary.ignored = companion.stats.ignored.clone();
     let stats = &companion.stats;
     summary.corrupt_records = reader.corrupt_records;
     summary.dvl_gaps_bridged = companion.fuser().gaps_bridged;
     summary.dvl_bridged_s = companion.fuser().bridged_s;
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+
     summary.core_rejections = stats.core_rejections;
     summary.steps = stats.steps;
     summary.views = stats.views;
@@ -349,6 +359,8 @@ pub struct ReplayTargets {
     pub trajectory: Option<PathBuf>,
     /// Write the dead-reckoning trajectory (TUM) here.
     pub dead_reckoning: Option<PathBuf>,
+    /// Serve the dive log's topics live to Foxglove on this `HOST:PORT`.
+    pub foxglove: Option<String>,
 }
 
 /// `hippo3d replay`: replays `tlog` into the targets; SIGINT/SIGTERM end the replay as at the end of the log, so
@@ -361,10 +373,12 @@ pub fn replay_command(
 ) -> Result<ReplaySummary> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     options.stop = Some(stop.clone());
-    let log = match &targets.mcap {
-        Some(path) => Some(DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?),
-        None => None,
-    };
+    let log = DiveLog::open(targets.mcap.as_deref(), targets.foxglove.as_deref(), &params.log).with_context(|| {
+        format!("the dive log ({})", targets.mcap.as_ref().map_or("live".into(), |p| p.display().to_string()))
+    })?;
+    if let Some(addr) = log.as_ref().and_then(DiveLog::live_addr) {
+        eprintln!("foxglove: serving on ws://{addr}");
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -420,8 +434,13 @@ impl ReplaySummary {
                 self.frames_bad
             ));
         }
+        lines.extend(self.missing_inputs.iter().map(|text| format!("  missing: {text}")));
+        if let Some(source) = &self.depth_source {
+            lines.push(format!("  depth from {}", source.to_uppercase()));
+        }
         lines.extend(self.messages.iter().map(|(name, n)| format!("  {name:<24} {n}")));
         lines.extend(self.rejected_inputs.iter().map(|(reason, n)| format!("  refused: {reason:<24} {n}")));
+        lines.extend(self.ignored.iter().map(|(source, n)| format!("  ignored: {source:<24} {n}")));
         lines.join("\n")
     }
 }

@@ -8,6 +8,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::MavHeader;
 use serde::Serialize;
 use tokio::io::AsyncBufReadExt;
 use tokio::sync::mpsc;
@@ -16,9 +18,9 @@ use crate::companion::{Companion, CompanionOptions, CompanionStats, Level};
 use crate::config::ProgramParams;
 use crate::io::camera::{Camera, CameraSource};
 use crate::io::dive_log::DiveLog;
-use crate::io::frames::{encode_v2, FrameSplitter};
+use crate::io::frames::{encode_v2_signed, FrameSplitter, Signing};
 use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
-use crate::io::water_linked::{parse_line, DvlReport};
+use crate::io::water_linked::{DvlReader, DvlReport};
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
 use crate::vision::VisionParams;
 
@@ -37,6 +39,10 @@ pub struct RunOptions {
     pub camera: Option<CameraSource>,
     /// Write the dive log (MCAP) here.
     pub mcap: Option<std::path::PathBuf>,
+    /// MAVLink 2 signing: refuse unsigned and badly signed frames, sign ours.
+    pub signing: Option<Signing>,
+    /// Serve the dive log's topics live to Foxglove on this `HOST:PORT` (the tether's address).
+    pub foxglove: Option<String>,
 }
 
 /// What a session did, printed at the end.
@@ -48,6 +54,10 @@ pub struct RunSummary {
     pub companion: CompanionStats,
     /// Frames that did not parse.
     pub bad_frames: usize,
+    /// With signing on: valid frames refused as unsigned, and as badly signed.
+    pub unsigned_refused: usize,
+    /// See `unsigned_refused`.
+    pub bad_signatures: usize,
     /// Frames dropped on a full send queue.
     pub send_drops: usize,
     /// Received chunks dropped because the main loop fell behind.
@@ -179,6 +189,8 @@ fn spawn_vision(
 enum DvlMessage {
     Report(DvlReport),
     BadLine(String),
+    /// Said once per session (the DVL speaks an old protocol).
+    Warning(&'static str),
 }
 
 async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
@@ -203,10 +215,13 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     let stop_threads = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(CameraCounters::default());
     let mut vision_open = options.camera.is_some();
-    let mut log = match &options.mcap {
-        Some(path) => Some(DiveLog::create(path, &params.log).with_context(|| format!("creating {}", path.display()))?),
-        None => None,
-    };
+    let mut log =
+        DiveLog::open(options.mcap.as_deref(), options.foxglove.as_deref(), &params.log).with_context(|| {
+            format!("the dive log ({})", options.mcap.as_ref().map_or("live".into(), |p| p.display().to_string()))
+        })?;
+    if let Some(addr) = log.as_ref().and_then(DiveLog::live_addr) {
+        eprintln!("foxglove: serving on ws://{addr}");
+    }
     if let Some(source) = options.camera.clone() {
         let jpeg_every = log.as_ref().map(|_| params.log.camera_every);
         spawn_vision(
@@ -222,7 +237,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     } else {
         drop(vision_tx);
     }
-    let mut splitter = FrameSplitter::new();
+    let mut splitters = Splitters { signing: options.signing.clone(), ..Splitters::default() };
     let mut summary = RunSummary::default();
     let mut ticker = tokio::time::interval(Duration::from_millis(5));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -233,17 +248,18 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     loop {
         tokio::select! {
             event = link.events.recv() => match event {
-                Some((t_us, LinkEvent::Bytes(bytes))) => {
-                    for (header, message) in splitter.push(&bytes) {
+                Some((t_us, LinkEvent::Bytes { bytes, from })) => {
+                    for (header, message) in splitters.push(from, &bytes) {
                         companion.tick(t_us);
                         companion.on_mavlink(t_us, &header, &message);
                         if let Some(log) = &mut log {
                             log_or_warn(log.mavlink_in(t_us, &header, &message));
                         }
+                        pin_autopilot(&companion, &link, from, &header, &message);
                     }
                 }
                 Some((t_us, LinkEvent::Up(what))) => {
-                    splitter.clear();
+                    splitters.clear();
                     companion.note(t_us, Level::Info, format!("link up: {what}"));
                 }
                 Some((t_us, LinkEvent::Down(why))) => {
@@ -266,6 +282,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                     summary.dvl_bad_lines += 1;
                     tracing::debug!("{why}");
                 }
+                Some((t_us, DvlMessage::Warning(text))) => companion.note(t_us, Level::Warning, text.to_string()),
                 None => dvl_open = false,
             },
             message = vision_rx.recv(), if vision_open => match message {
@@ -293,18 +310,19 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
             _ = &mut stop => break,
             _ = sleep_until(deadline) => break,
         }
-        flush(&mut companion, &link, log.as_mut(), clock.now_us());
+        flush(&mut companion, &link, log.as_mut(), options.signing.as_ref(), clock.now_us());
     }
     let t_us = clock.now_us();
     stop_threads.store(true, Ordering::Relaxed);
     companion.shutdown(t_us);
-    flush(&mut companion, &link, log.as_mut(), t_us);
+    flush(&mut companion, &link, log.as_mut(), options.signing.as_ref(), t_us);
     if let Some(log) = log.take() {
         log.finish(t_us, companion.slam()).context("finishing the dive log")?;
     }
     link.flush(Duration::from_millis(500)).await;
     summary.duration_s = (t_us - started) as f64 * 1e-6;
-    summary.bad_frames = splitter.bad_frames;
+    summary.bad_frames = splitters.bad_frames();
+    (summary.unsigned_refused, summary.bad_signatures) = splitters.refused();
     summary.send_drops = link.dropped();
     summary.receive_drops = crate::io::link::receive_drops();
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
@@ -316,6 +334,72 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     Ok(summary)
 }
 
+/// One frame splitter per datagram source (a UDP link may carry several senders, whose partial frames must not be
+/// joined), or one for a stream.
+#[derive(Default)]
+struct Splitters {
+    by_source: std::collections::HashMap<Option<std::net::SocketAddr>, FrameSplitter>,
+    signing: Option<Signing>,
+    retired: [usize; 3],
+}
+
+/// More sources than this (a scan, a spoofer changing ports) and the splitters start afresh.
+const MAX_SOURCES: usize = 32;
+
+impl Splitters {
+    fn push(&mut self, from: Option<std::net::SocketAddr>, bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
+        if !self.by_source.contains_key(&from) && self.by_source.len() >= MAX_SOURCES {
+            self.clear();
+        }
+        let signing = &self.signing;
+        self.by_source.entry(from).or_insert_with(|| FrameSplitter::with_signing(signing.clone())).push(bytes)
+    }
+
+    fn counts(&self) -> [usize; 3] {
+        let mut counts = self.retired;
+        for s in self.by_source.values() {
+            counts[0] += s.bad_frames;
+            counts[1] += s.unsigned_refused;
+            counts[2] += s.bad_signatures;
+        }
+        counts
+    }
+
+    fn clear(&mut self) {
+        self.retired = self.counts();
+        self.by_source.clear();
+    }
+
+    fn bad_frames(&self) -> usize {
+        self.counts()[0]
+    }
+
+    /// Frames refused by signing: unsigned, badly signed.
+    fn refused(&self) -> (usize, usize) {
+        let c = self.counts();
+        (c[1], c[2])
+    }
+}
+
+/// On UDP, the estimates go to the address the autopilot's HEARTBEAT came from (not to whoever sent last).
+fn pin_autopilot(
+    companion: &Companion,
+    link: &Link,
+    from: Option<std::net::SocketAddr>,
+    header: &MavHeader,
+    message: &MavMessage,
+) {
+    let Some(from) = from else { return };
+    let is_heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
+    if is_heartbeat
+        && companion.autopilot_id() == Some((header.system_id as u8, header.component_id))
+        && link.peer() != Some(from)
+    {
+        tracing::info!("link: sending to the autopilot at {from}");
+        link.set_peer(from);
+    }
+}
+
 async fn sleep_until(deadline: Option<tokio::time::Instant>) {
     match deadline {
         Some(d) => tokio::time::sleep_until(d).await,
@@ -324,10 +408,10 @@ async fn sleep_until(deadline: Option<tokio::time::Instant>) {
 }
 
 /// Sends what the companion produced, and logs it.
-fn flush(companion: &mut Companion, link: &Link, log: Option<&mut DiveLog>, t_us: u64) {
+fn flush(companion: &mut Companion, link: &Link, log: Option<&mut DiveLog>, signing: Option<&Signing>, t_us: u64) {
     let drained = companion.drain();
     for (header, message) in &drained.messages {
-        link.send(encode_v2(*header, message));
+        link.send(encode_v2_signed(*header, message, signing));
     }
     if let Some(log) = log {
         log_or_warn(log.companion(t_us, &crate::replay::produced(&drained), companion.slam()));
@@ -370,6 +454,7 @@ pub async fn shutdown_signal() {
 /// Reads a Water Linked DVL's JSON lines over TCP, reconnecting with back-off; each report is stamped on arrival.
 async fn wl_dvl_task(addr: String, tx: mpsc::Sender<(u64, DvlMessage)>, clock: Clock) {
     let mut backoff = Duration::from_millis(250);
+    let mut reader = DvlReader::new();
     loop {
         match tokio::net::TcpStream::connect(addr.as_str()).await {
             Ok(stream) => {
@@ -379,10 +464,14 @@ async fn wl_dvl_task(addr: String, tx: mpsc::Sender<(u64, DvlMessage)>, clock: C
                 loop {
                     match lines.next_line().await {
                         Ok(Some(line)) => {
-                            let message = match parse_line(&line) {
+                            let parsed = reader.line(&line);
+                            if let Some(text) = reader.take_warning() {
+                                let _ = tx.try_send((clock.now_us(), DvlMessage::Warning(text)));
+                            }
+                            let message = match parsed {
                                 Ok(Some(report)) => DvlMessage::Report(report),
                                 Ok(None) => continue,
-                                Err(why) => DvlMessage::BadLine(why),
+                                Err(why) => DvlMessage::BadLine(why.to_string()),
                             };
                             if tx.try_send((clock.now_us(), message)).is_err() && tx.is_closed() {
                                 return;

@@ -1,0 +1,422 @@
+//! `hippo3d bench dives`: the held-out evaluation on simulated dives. For each scenario and seed it generates the dive
+//! with `hippo3d-sitl` (or reuses it: a dive is kept under `dives/bench/<scenario>-seed<N>/`, keyed by the scenario's
+//! text and the seed), replays it with its camera frames, and scores the published estimate and the dead reckoning
+//! against the truth: ATE and their ratio, loop closures and false ones (a closure after which the error grew by more
+//! than 1 m), and for each DVL lock loss the error before it, just after it, and the path travelled until the error
+//! is back under 1.5× its pre-loss value.
+//!
+//! Parameters are chosen on the development seeds only (`--seeds`, default 1–2); `--held-out` runs the range
+//! written in the README (101–110), on which nothing was tuned.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use serde::Serialize;
+
+use crate::companion::{Companion, Drained};
+use crate::config::ProgramParams;
+use crate::core::MapEvent;
+use crate::io::tlog::TlogReader;
+use crate::io::tum::{self, TimedPose};
+use crate::replay::{self, ReplayOptions, ReplaySink};
+use crate::tools::eval;
+
+/// The held-out seeds (README, "Seeds: development and held out").
+pub const HELD_OUT_SEEDS: std::ops::RangeInclusive<u64> = 101..=110;
+/// The development seeds' default.
+pub const DEVELOPMENT_SEEDS: &str = "1-2";
+/// The scenarios of the evaluation.
+pub const SCENARIOS: &str = "quay,reef,sand,pipeline-dives";
+
+/// A closure is false when the error this long after it exceeds the error just before it by `FALSE_CLOSURE_M`.
+const AFTER_CLOSURE_S: f64 = 3.0;
+const FALSE_CLOSURE_M: f64 = 1.0;
+/// A DVL silence longer than this is a lock loss, seconds.
+const LOSS_MIN_S: f64 = 2.0;
+
+/// One lock loss and the recovery after it.
+#[derive(Debug, Clone, Serialize)]
+pub struct LockLoss {
+    /// When it began (s since the dive's start) and how long it lasted, seconds.
+    pub t_s: f64,
+    /// See `t_s`.
+    pub duration_s: f64,
+    /// The published estimate's error just before the loss, and 1 s after the DVL came back, metres.
+    pub error_before_m: f64,
+    /// See `error_before_m`.
+    pub error_after_m: f64,
+    /// True path travelled after the loss until the error was back under 1.5× its pre-loss value (and 0.3 m at
+    /// least), metres; `None`: never in this dive.
+    pub recovered_after_m: Option<f64>,
+}
+
+/// One dive's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct DiveRun {
+    /// Scenario name and seed.
+    pub scenario: String,
+    /// See `scenario`.
+    pub seed: u64,
+    /// ATE RMSE of dead reckoning and of the published estimate, metres, and Hippo 3D / dead reckoning.
+    pub dead_reckoning_ate_m: f64,
+    /// See `dead_reckoning_ate_m`.
+    pub hippo3d_ate_m: f64,
+    /// See `dead_reckoning_ate_m`.
+    pub ratio: f64,
+    /// Loop closures, and those after which the error grew by more than 1 m.
+    pub loop_closures: usize,
+    /// See `loop_closures`.
+    pub false_closures: usize,
+    /// Views recognised and views looked at.
+    pub views_recognised: usize,
+    /// See `views_recognised`.
+    pub views: usize,
+    /// The lock losses.
+    pub lock_losses: Vec<LockLoss>,
+}
+
+/// Median and worst ratio.
+#[derive(Debug, Clone, Serialize)]
+pub struct RatioSummary {
+    /// Dives.
+    pub dives: usize,
+    /// Median of the ratios.
+    pub median_ratio: f64,
+    /// Worst ratio.
+    pub worst_ratio: f64,
+    /// False closures in all.
+    pub false_closures: usize,
+    /// Lock losses, and how many recovered within 30 m of travel.
+    pub lock_losses: usize,
+    /// See `lock_losses`.
+    pub recovered_within_30m: usize,
+}
+
+/// The whole evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct DivesResult {
+    /// `development` or `held-out`.
+    pub seeds: String,
+    /// Every dive.
+    pub runs: Vec<DiveRun>,
+    /// Over all dives, with `per_scenario` beside.
+    pub summary: Summary,
+}
+
+/// See [`DivesResult`].
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Median ratio over all dives.
+    pub median_ratio: f64,
+    /// Worst ratio over all dives.
+    pub worst_ratio: f64,
+    /// Over all dives.
+    pub all: RatioSummary,
+    /// Per scenario.
+    pub per_scenario: BTreeMap<String, RatioSummary>,
+}
+
+/// Records when loop closures happened (data time, µs).
+#[derive(Default)]
+struct ClosureTimes(Vec<u64>);
+
+impl ReplaySink for ClosureTimes {
+    fn take(&mut self, _t_us: u64, drained: &Drained, _companion: &Companion) -> Result<()> {
+        for step in &drained.steps {
+            if step.events.iter().any(|e| matches!(e, MapEvent::LoopClosure { .. })) {
+                self.0.push(step.t_us);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn sitl_binary() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(|d| d.join("hippo3d-sitl")))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from("hippo3d-sitl"))
+}
+
+/// The dive of `scenario` with `seed` in `dir`, generated unless the same scenario text and seed made it.
+fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
+    let key = format!("{text}\nseed = {seed}\n");
+    let key_file = dir.join("bench-key.txt");
+    let complete = dir.join("dive.tlog").exists() && dir.join("truth.tum").exists() && dir.join("frames").exists();
+    if complete && std::fs::read_to_string(&key_file).ok().as_deref() == Some(key.as_str()) {
+        return Ok(());
+    }
+    eprintln!("generating {} seed {seed} into {} (once; later runs reuse it)…", scenario.display(), dir.display());
+    let status = Command::new(sitl_binary())
+        .arg("generate")
+        .arg("--scenario")
+        .arg(scenario)
+        .arg("--seed")
+        .arg(seed.to_string())
+        .arg("--out")
+        .arg(dir)
+        .stdout(std::process::Stdio::from(std::io::stderr())) // our stdout may be --json
+        .status()
+        .context("running hippo3d-sitl (build the workspace first)")?;
+    if !status.success() {
+        bail!("hippo3d-sitl generate failed ({status})");
+    }
+    std::fs::write(key_file, key)?;
+    Ok(())
+}
+
+/// The DVL's silences (from the VISION_POSITION_DELTA stamps): (start, end), UNIX seconds.
+fn lock_losses(tlog: &[u8]) -> Vec<(f64, f64)> {
+    let mut losses = Vec::new();
+    let mut last: Option<f64> = None;
+    for record in TlogReader::new(tlog) {
+        if matches!(record.message, MavMessage::VISION_POSITION_DELTA(_)) {
+            let t = record.unix_us as f64 * 1e-6;
+            if let Some(prev) = last.filter(|prev| t - prev > LOSS_MIN_S) {
+                losses.push((prev, t));
+            }
+            last = Some(t);
+        }
+    }
+    losses
+}
+
+/// The error at time `t` (the nearest sample at or after it).
+fn error_at(errors: &[(f64, f64)], t: f64) -> Option<f64> {
+    let i = errors.partition_point(|(te, _)| *te < t);
+    errors.get(i).map(|(_, e)| *e)
+}
+
+/// True path length between two times, metres.
+fn path_between(truth: &[TimedPose], t0: f64, t1: f64) -> f64 {
+    let a = truth.partition_point(|(t, _)| *t < t0);
+    let b = truth.partition_point(|(t, _)| *t <= t1);
+    truth[a.min(truth.len())..b.min(truth.len())]
+        .windows(2)
+        .map(|w| (w[1].1.translation.vector - w[0].1.translation.vector).norm())
+        .sum()
+}
+
+/// Replays one dive and scores it.
+pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Result<DiveRun> {
+    let tlog = dir.join("dive.tlog");
+    let options = ReplayOptions { frames: Some(dir.join("frames")), ..Default::default() };
+    let mut closures = ClosureTimes::default();
+    let (summary, output) = replay::replay(&tlog, params, &options, &mut closures)?;
+    let truth = tum::read_tum(&dir.join("truth.tum"))?;
+    let seconds =
+        |poses: &[tum::Stamped]| -> Vec<TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
+    let dr = eval::evaluate("dead reckoning", &truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
+    let est = eval::evaluate("Hippo 3D", &truth, &seconds(&output.published), 0.05, 10.0)?;
+    let errors = &est.error_over_time;
+    let false_closures = closures
+        .0
+        .iter()
+        .filter(|t_us| {
+            let t = **t_us as f64 * 1e-6;
+            match (error_at(errors, t - 0.2), error_at(errors, t + AFTER_CLOSURE_S)) {
+                (Some(before), Some(after)) => after - before > FALSE_CLOSURE_M,
+                _ => false,
+            }
+        })
+        .count();
+    let start_s = truth.first().map_or(0.0, |p| p.0);
+    let bytes = std::fs::read(&tlog)?;
+    let lock_losses = lock_losses(&bytes)
+        .into_iter()
+        .filter_map(|(t0, t1)| {
+            let before = error_at(errors, t0 - 0.2)?;
+            let after = error_at(errors, t1 + 1.0)?;
+            let threshold = (1.5 * before).max(0.3);
+            let i = errors.partition_point(|(t, _)| *t < t1);
+            let recovered_at = errors[i..].iter().find(|(_, e)| *e < threshold).map(|(t, _)| *t);
+            Some(LockLoss {
+                t_s: t0 - start_s,
+                duration_s: t1 - t0,
+                error_before_m: before,
+                error_after_m: after,
+                recovered_after_m: recovered_at.map(|t| path_between(&truth, t1, t)),
+            })
+        })
+        .collect();
+    Ok(DiveRun {
+        scenario: name.to_string(),
+        seed,
+        dead_reckoning_ate_m: dr.ate_rmse_m,
+        hippo3d_ate_m: est.ate_rmse_m,
+        ratio: est.ate_rmse_m / dr.ate_rmse_m,
+        loop_closures: summary.loop_closures,
+        false_closures,
+        views_recognised: summary.views_recognised,
+        views: summary.frames_processed,
+        lock_losses,
+    })
+}
+
+fn summarise(runs: &[&DiveRun]) -> RatioSummary {
+    let mut ratios: Vec<f64> = runs.iter().map(|r| r.ratio).collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = match ratios.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => ratios[n / 2],
+        n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
+    };
+    let losses: Vec<&LockLoss> = runs.iter().flat_map(|r| &r.lock_losses).collect();
+    RatioSummary {
+        dives: runs.len(),
+        median_ratio: median,
+        worst_ratio: ratios.last().copied().unwrap_or(f64::NAN),
+        false_closures: runs.iter().map(|r| r.false_closures).sum(),
+        lock_losses: losses.len(),
+        recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),
+    }
+}
+
+/// Runs the evaluation: `scenarios` (names of `sitl/scenarios/*.toml`) × `seeds`, dives kept under `dives`.
+pub fn run(
+    params: &ProgramParams,
+    scenarios_dir: &Path,
+    scenarios: &[String],
+    seeds: &[u64],
+    held_out: bool,
+    dives: &Path,
+) -> Result<DivesResult> {
+    if held_out {
+        if let Some(s) = seeds.iter().find(|s| !HELD_OUT_SEEDS.contains(s)) {
+            bail!("--held-out: seed {s} is not in the held-out range {HELD_OUT_SEEDS:?} (README)");
+        }
+    } else if let Some(s) = seeds.iter().find(|s| HELD_OUT_SEEDS.contains(s)) {
+        bail!("seed {s} is held out: use --held-out to run it (and tune nothing on it)");
+    }
+    let mut runs = Vec::new();
+    for name in scenarios {
+        let scenario = scenarios_dir.join(format!("{name}.toml"));
+        for &seed in seeds {
+            let dir = dives.join(format!("{name}-seed{seed}"));
+            ensure_dive(&scenario, seed, &dir)?;
+            let run = run_dive(params, name, seed, &dir).with_context(|| format!("{name} seed {seed}"))?;
+            eprintln!(
+                "{name} seed {seed}: dead reckoning {:.2} m, Hippo 3D {:.2} m, ratio {:.3}, {} closures ({} false)",
+                run.dead_reckoning_ate_m, run.hippo3d_ate_m, run.ratio, run.loop_closures, run.false_closures
+            );
+            runs.push(run);
+        }
+    }
+    let all = summarise(&runs.iter().collect::<Vec<_>>());
+    let per_scenario = scenarios
+        .iter()
+        .map(|name| (name.clone(), summarise(&runs.iter().filter(|r| &r.scenario == name).collect::<Vec<_>>())))
+        .collect();
+    Ok(DivesResult {
+        seeds: if held_out { "held-out" } else { "development" }.to_string(),
+        summary: Summary { median_ratio: all.median_ratio, worst_ratio: all.worst_ratio, all, per_scenario },
+        runs,
+    })
+}
+
+impl DivesResult {
+    /// The table.
+    pub fn text(&self) -> String {
+        let mut lines = vec![
+            format!("bench dives ({} seeds)", self.seeds),
+            "scenario        seed   DR ATE m  Hippo ATE m  ratio  closures  false  recognised  lock losses: before → after m, recovered after m".to_string(),
+        ];
+        for r in &self.runs {
+            let losses: Vec<String> = r
+                .lock_losses
+                .iter()
+                .map(|l| {
+                    let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{m:.0}"));
+                    format!("{:.1}→{:.1} ({rec})", l.error_before_m, l.error_after_m)
+                })
+                .collect();
+            lines.push(format!(
+                "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>8}  {:>5}  {:>5}/{:<5} {}",
+                r.scenario,
+                r.seed,
+                r.dead_reckoning_ate_m,
+                r.hippo3d_ate_m,
+                r.ratio,
+                r.loop_closures,
+                r.false_closures,
+                r.views_recognised,
+                r.views,
+                losses.join(", ")
+            ));
+        }
+        let row = |name: &str, s: &RatioSummary| {
+            format!(
+                "{name:<15} {} dives: median ratio {:.3}, worst {:.3}, {} false closures, {}/{} lock losses recovered within 30 m",
+                s.dives, s.median_ratio, s.worst_ratio, s.false_closures, s.recovered_within_30m, s.lock_losses
+            )
+        };
+        lines.push(row("all", &self.summary.all));
+        for (name, s) in &self.summary.per_scenario {
+            lines.push(row(name, s));
+        }
+        lines.join("\n")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::{ATTITUDE_DATA, VISION_POSITION_DELTA_DATA};
+
+    fn record(bytes: &mut Vec<u8>, t_s: f64, message: &MavMessage) {
+        let unix_us = 1_700_000_000_000_000u64 + (t_s * 1e6) as u64;
+        bytes.extend_from_slice(&unix_us.to_be_bytes());
+        let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence: 0 };
+        bytes.extend(crate::io::frames::encode_v2(header, message));
+    }
+
+    #[test]
+    fn lock_losses_are_the_dvl_silences() {
+        let mut bytes = Vec::new();
+        let dvl = MavMessage::VISION_POSITION_DELTA(VISION_POSITION_DELTA_DATA::default());
+        let attitude = MavMessage::ATTITUDE(ATTITUDE_DATA::default());
+        for k in 0..300 {
+            let t = k as f64 * 0.1;
+            record(&mut bytes, t, &attitude);
+            // Silent from 10 s to 16 s, and 1 s from 20 s (not a loss: shorter than LOSS_MIN_S).
+            if k % 2 == 0 && !(101..160).contains(&k) && !(201..210).contains(&k) {
+                record(&mut bytes, t, &dvl);
+            }
+        }
+        let losses = lock_losses(&bytes);
+        assert_eq!(losses.len(), 1, "{losses:?}");
+        let (a, b) = losses[0];
+        assert!(((b - a) - 6.0).abs() < 1e-3, "{losses:?}");
+    }
+
+    #[test]
+    fn the_summary_takes_the_median_and_the_worst() {
+        let run = |ratio: f64, recovered: Option<f64>| DiveRun {
+            scenario: "s".into(),
+            seed: 1,
+            dead_reckoning_ate_m: 1.0,
+            hippo3d_ate_m: ratio,
+            ratio,
+            loop_closures: 1,
+            false_closures: 0,
+            views_recognised: 0,
+            views: 0,
+            lock_losses: vec![LockLoss {
+                t_s: 0.0,
+                duration_s: 5.0,
+                error_before_m: 1.0,
+                error_after_m: 2.0,
+                recovered_after_m: recovered,
+            }],
+        };
+        let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
+        let s = summarise(&runs.iter().collect::<Vec<_>>());
+        assert_eq!((s.dives, s.median_ratio, s.worst_ratio), (4, 0.45, 0.9));
+        assert_eq!((s.lock_losses, s.recovered_within_30m), (4, 2));
+    }
+}
