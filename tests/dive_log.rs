@@ -167,10 +167,7 @@ fn mavlink_is_logged_as_whole_frames_and_the_status_plots() {
                 let (header, message) = hippo3d::io::frames::decode_frame(&f.frame).expect("a whole frame");
                 assert_eq!(mavlink::Message::message_name(&message), f.name);
                 assert_eq!(mavlink::Message::message_id(&message), f.message_id);
-                assert_eq!(
-                    (u32::from(header.system_id), u32::from(header.component_id)),
-                    (f.system_id, f.component_id)
-                );
+                assert_eq!((header.system_id, u32::from(header.component_id)), (f.system_id, f.component_id));
                 if m.topic == "/mavlink/in" {
                     *names.entry(f.name).or_default() += 1;
                 }

@@ -615,10 +615,8 @@ fn handle(
                 }),
             ));
         }
-        MavMessage::STATUSTEXT(s) => {
-            if report.statustexts.len() < 100 {
-                report.statustexts.push(s.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0').to_string());
-            }
+        MavMessage::STATUSTEXT(s) if report.statustexts.len() < 100 => {
+            report.statustexts.push(s.text.to_str().unwrap_or("<not UTF-8>").trim_end_matches('\0').to_string());
         }
         MavMessage::VISION_POSITION_ESTIMATE(v) => {
             report.estimates += 1;

@@ -25,8 +25,11 @@ use crate::io::water_linked::{parse_line, DvlReader, DvlReport};
 /// The signing key of the signed frame-splitter run (the seed corpus has frames signed with it).
 pub const SIGNING_KEY: [u8; 32] = *b"hippo3d fuzz signing key 32 byte";
 
+/// A harness: takes arbitrary bytes, panics only when a promise of the product is broken.
+pub type Harness = fn(&[u8]);
+
 /// The fuzz targets, by name: the folders of `fuzz/corpus/` and `fuzz/regressions/`.
-pub const TARGETS: [(&str, fn(&[u8])); 5] = [
+pub const TARGETS: [(&str, Harness); 5] = [
     ("frame_splitter", frame_splitter),
     ("tlog", tlog),
     ("water_linked", water_linked),

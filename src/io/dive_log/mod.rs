@@ -677,7 +677,7 @@ fn mavlink_frame(header: &MavHeader, message: &MavMessage) -> MavlinkFrame {
     MavlinkFrame {
         name: message.message_name().to_string(),
         message_id: message.message_id(),
-        system_id: u32::from(header.system_id),
+        system_id: header.system_id,
         component_id: u32::from(header.component_id),
         frame: crate::io::frames::encode_v2(*header, message),
     }
