@@ -48,6 +48,8 @@ pub struct ReplaySummary {
     pub templates: usize,
     /// See `templates`.
     pub views_recognised: usize,
+    /// Bytes the templates hold in memory (histograms, inverted index, verification keypoints and descriptors).
+    pub template_bytes: usize,
     /// Mean vision time per processed frame, milliseconds.
     pub vision_ms_per_frame: f64,
     /// View observations given to the SLAM.
@@ -334,6 +336,7 @@ pub fn replay(
     summary.steps = stats.steps;
     summary.views = stats.views;
     summary.templates = front.as_ref().map_or(0, |f| f.templates());
+    summary.template_bytes = front.as_ref().map_or(0, |f| f.template_bytes());
     summary.vision_ms_per_frame = vision_s * 1e3 / summary.frames_processed.max(1) as f64;
     summary.loop_closures = stats.loop_closures;
     summary.estimates = stats.estimates;
@@ -425,11 +428,12 @@ impl ReplaySummary {
         )];
         if self.frames > 0 {
             lines.push(format!(
-                "  camera: {} frames, {} looked at ({:.1} ms each), {} templates, {} recognised, {} bad",
+                "  camera: {} frames, {} looked at ({:.1} ms each), {} templates ({:.1} KB each), {} recognised, {} bad",
                 self.frames,
                 self.frames_processed,
                 self.vision_ms_per_frame,
                 self.templates,
+                self.template_bytes as f64 / 1e3 / self.templates.max(1) as f64,
                 self.views_recognised,
                 self.frames_bad
             ));

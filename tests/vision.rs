@@ -118,6 +118,13 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         assert!((b.0 - a.0).hypot(b.1 - a.1) < 1.0, "the second lap passes the same place");
         let first = front.process(*ta, 0.0, &read_image(pa).unwrap()).unwrap();
         assert!(first.new);
+        // What one template holds: at most verify_keypoints keypoints (8 B) with their compact descriptors
+        // (SIFT 128 B, ORB 32 B), and its histogram twice (the template's and the inverted index's, 8 B an entry,
+        // one entry per distinct word: at most the vocabulary's 1000).
+        let descriptor_bytes = if detector == Detector::Sift { 128 } else { 32 };
+        let most = params.verify_keypoints * (8 + descriptor_bytes) + 1000 * 2 * 8 + 64;
+        let held = front.template_bytes();
+        assert!(held > 1000 && held <= most, "{detector:?}: one template holds {held} bytes (at most {most})");
         let revisit = front.process(*tb, 60.0, &read_image(pb).unwrap()).unwrap();
         assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
         assert_eq!(revisit.template, first.template);

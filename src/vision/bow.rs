@@ -99,6 +99,15 @@ impl TemplateStore {
         self.templates.is_empty()
     }
 
+    /// Bytes the templates' histograms and their inverted-index entries hold (the payload, not the allocator's
+    /// slack).
+    pub fn template_bytes(&self) -> usize {
+        let entry = std::mem::size_of::<(u32, f32)>();
+        let histograms: usize = self.templates.iter().map(|t| t.histogram.0.len() * entry).sum();
+        let postings: usize = self.postings.iter().map(|p| p.len() * entry).sum();
+        self.templates.len() * std::mem::size_of::<Template>() + histograms + postings
+    }
+
     /// Template `id`.
     pub fn get(&self, id: u32) -> Option<&Template> {
         self.templates.get(id as usize)

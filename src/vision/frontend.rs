@@ -64,6 +64,11 @@ impl Geometry {
     fn len(&self) -> usize {
         self.points.len()
     }
+
+    /// Bytes held: keypoint positions and compact descriptors.
+    fn bytes(&self) -> usize {
+        self.points.len() * std::mem::size_of::<[f32; 2]>() + self.compact.len()
+    }
 }
 
 /// An image ready to be matched.
@@ -250,6 +255,12 @@ impl ViewFrontEnd {
     /// Templates stored.
     pub fn templates(&self) -> usize {
         self.store.len()
+    }
+
+    /// Bytes the stored templates hold: histograms, the inverted index, and the keypoints and compact descriptors
+    /// kept for verification (`vision.verify_keypoints` per template at most).
+    pub fn template_bytes(&self) -> usize {
+        self.store.template_bytes() + self.geometry.iter().map(Geometry::bytes).sum::<usize>()
     }
 
     /// The store (for its templates' times).
