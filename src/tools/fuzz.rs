@@ -203,11 +203,12 @@ pub fn params(data: &[u8]) {
 /// The most events one input plays, and the most SLAM steps its bursts of plausible motion add (a bound on the time
 /// an input takes, not on what it can reach).
 const MAX_EVENTS: usize = 20_000;
-const MAX_BURST_STEPS: usize = 600;
+const MAX_BURST_STEPS: usize = 300;
 /// The companion's clock stays in [1 µs, 2100-01-01] (UNIX µs), going backwards or forwards as the input says.
 const MAX_T_US: u64 = 4_102_444_800_000_000;
 
-/// A `Companion` (the defaults, a few options chosen by the first byte: autopilot kind, direct DVL, passive,
+/// A `Companion` (the defaults but a smaller pose-cell network, 11×11×5×18, so that the fuzzer runs ten times more
+/// inputs through the same code; a few options chosen by the first byte: autopilot kind, direct DVL, passive,
 /// ODOMETRY on, an origin, a DVL component filter) fed a sequence decoded from the bytes: clock steps (forwards,
 /// backwards, jumps), HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, SCALED_PRESSURE/2/3, VISION_POSITION_DELTA,
 /// COMMAND_ACK, TIMESYNC and GPS_GLOBAL_ORIGIN from chosen or arbitrary senders with arbitrary field values (NaN,
@@ -235,8 +236,10 @@ pub fn companion(data: &[u8]) {
         ..CompanionParams::default()
     };
     let direct = options.dvl == DvlSource::Direct;
-    let mut c = Companion::new(Params::default(), InputParams::default(), companion_params, options)
-        .expect("the default parameters are valid");
+    let mut slam = Params::default();
+    (slam.pose_cells.n_x, slam.pose_cells.n_y, slam.pose_cells.n_z, slam.pose_cells.n_yaw) = (11, 11, 5, 18);
+    let mut c = Companion::new(slam, InputParams::default(), companion_params, options)
+        .expect("the default parameters with a smaller network are valid");
     let mut t: u64 = if flags & 0x80 != 0 { 1_700_000_000_000_000 } else { 1_000_000_000 };
     let mut check = OutputCheck::default();
     let mut burst_steps = 0usize;
