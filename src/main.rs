@@ -31,8 +31,7 @@ fn main() -> Result<()> {
         Command::Bench { bench: Bench::Dives(a) } => {
             let params = cli::load_params(a.params.as_deref())?;
             let default = if a.held_out { "101-110" } else { bench_dives::DEVELOPMENT_SEEDS };
-            let seeds =
-                case_study_one::parse_seeds(a.seeds.as_deref().unwrap_or(default)).map_err(anyhow::Error::msg)?;
+            let seeds = bench_dives::parse_seeds(a.seeds.as_deref().unwrap_or(default)).map_err(anyhow::Error::msg)?;
             let scenarios: Vec<String> = a.scenarios.split(',').map(|s| s.trim().to_string()).collect();
             let scenarios_dir = std::path::Path::new("sitl/scenarios");
             let result = bench_dives::run(&params, scenarios_dir, &scenarios, &seeds, a.held_out, &a.dives)?;

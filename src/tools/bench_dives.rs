@@ -37,6 +37,15 @@ const FALSE_CLOSURE_M: f64 = 1.0;
 /// A DVL silence longer than this is a lock loss, seconds.
 const LOSS_MIN_S: f64 = 2.0;
 
+/// The seeds of `--seeds`: `N` is seed N (a dive's seed names the dive, unlike Case Study One's count of runs),
+/// `A-B` the range, `a,b,c` the list.
+pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
+    match spec.trim().parse::<u64>() {
+        Ok(n) => Ok(vec![n]),
+        Err(_) => crate::tools::case_study_one::parse_seeds(spec),
+    }
+}
+
 /// One lock loss and the recovery after it.
 #[derive(Debug, Clone, Serialize)]
 pub struct LockLoss {
@@ -373,6 +382,14 @@ mod tests {
         bytes.extend_from_slice(&unix_us.to_be_bytes());
         let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence: 0 };
         bytes.extend(crate::io::frames::encode_v2(header, message));
+    }
+
+    #[test]
+    fn a_single_seed_is_that_seed() {
+        assert_eq!(parse_seeds("101"), Ok(vec![101]));
+        assert_eq!(parse_seeds("101-103"), Ok(vec![101, 102, 103]));
+        assert_eq!(parse_seeds("1,5"), Ok(vec![1, 5]));
+        assert!(parse_seeds("x").is_err());
     }
 
     #[test]
