@@ -9,7 +9,7 @@
 //! written in the README (101–110), on which nothing was tuned.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
@@ -143,14 +143,6 @@ impl ReplaySink for ClosureTimes {
     }
 }
 
-fn sitl_binary() -> PathBuf {
-    std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.parent().map(|d| d.join("hippo3d-sitl")))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from("hippo3d-sitl"))
-}
-
 /// The dive of `scenario` with `seed` in `dir`, generated unless the same scenario text and seed made it.
 fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
     let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
@@ -161,7 +153,7 @@ fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
         return Ok(());
     }
     eprintln!("generating {} seed {seed} into {} (once; later runs reuse it)…", scenario.display(), dir.display());
-    let status = Command::new(sitl_binary())
+    let status = Command::new(crate::tools::demo::sitl_binary())
         .arg("generate")
         .arg("--scenario")
         .arg(scenario)

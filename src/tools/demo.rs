@@ -34,7 +34,7 @@ pub struct DemoResult {
 }
 
 /// The simulator's binary: next to this one (a cargo build puts both in target/<profile>/), else on PATH.
-fn sitl_binary() -> PathBuf {
+pub(crate) fn sitl_binary() -> PathBuf {
     std::env::current_exe()
         .ok()
         .and_then(|exe| exe.parent().map(|d| d.join("hippo3d-sitl")))

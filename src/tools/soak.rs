@@ -84,14 +84,6 @@ fn rss_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-fn sitl_binary() -> PathBuf {
-    std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.parent().map(|d| d.join("hippo3d-sitl")))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from("hippo3d-sitl"))
-}
-
 /// Generates (or reuses) the soak dive of `hours` hours in `dir`.
 fn ensure_soak_dive(scenario: &Path, hours: f64, dir: &Path) -> Result<()> {
     let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
@@ -110,7 +102,7 @@ fn ensure_soak_dive(scenario: &Path, hours: f64, dir: &Path) -> Result<()> {
     let scenario_file = dir.join("soak-scenario.toml");
     std::fs::write(&scenario_file, &wanted)?;
     eprintln!("generating a {hours} h dive into {} (once; later runs reuse it)…", dir.display());
-    let status = Command::new(sitl_binary())
+    let status = Command::new(crate::tools::demo::sitl_binary())
         .args(["generate", "--no-frames", "--scenario"])
         .arg(&scenario_file)
         .arg("--out")
