@@ -357,13 +357,13 @@ fn rows() -> Vec<Row> {
             },
         },
         Row {
-            // 500 malformed frames at once while the vehicle is back over its start (about 17 s in): the loop
-            // closes there (the views of the start are recognised) as the burst arrives.
+            // 500 malformed frames at once 11 s in, as the vehicle comes back along its line (it turns at 8.3 s):
+            // the views of the way out are recognised and close loops from about 10 s on, as the burst arrives.
             name: "c_malformed_burst_at_the_loop_closure",
             scenario: "out-and-back",
             vehicle_s: 20.0,
             topology: Topology::VehicleListens { vehicle: "udpin:127.0.0.1:0", companion: "udpout" },
-            vehicle_args: &["--frames-out", "FRAMES", "--malformed-burst", "16:500"],
+            vehicle_args: &["--frames-out", "FRAMES", "--malformed-burst", "11:500"],
             run_args: &["--camera", "CAMERA"],
             stop: Stop::Duration,
             check: |o| {
