@@ -111,8 +111,8 @@ pub trait ReplaySink {
         Ok(())
     }
 
-    /// A camera frame was looked at (its encoded bytes and what vision made of it).
-    fn view(&mut self, _jpeg: &[u8], _view: &ViewObservation) -> Result<()> {
+    /// A camera frame was looked at (the decoded image and what vision made of it).
+    fn view(&mut self, _image: &opencv::core::Mat, _view: &ViewObservation) -> Result<()> {
         Ok(())
     }
 }
@@ -166,9 +166,9 @@ impl ReplaySink for ReplayOutputs {
         Ok(())
     }
 
-    fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<()> {
+    fn view(&mut self, image: &opencv::core::Mat, view: &ViewObservation) -> Result<()> {
         if let Some(log) = &mut self.log {
-            log.view(jpeg, view)?;
+            log.view_image(image, view)?;
         }
         Ok(())
     }
@@ -309,7 +309,7 @@ pub fn replay(
             summary.frames_processed += 1;
             summary.views_recognised += usize::from(!view.new);
             companion.on_view(view.view_input());
-            sink.view(&bytes, &view)?;
+            sink.view(&image, &view)?;
         }
         use mavlink::Message;
         *summary.messages.entry(record.message.message_name().to_string()).or_default() += 1;

@@ -16,8 +16,8 @@ use tokio::sync::mpsc;
 
 use crate::companion::{Companion, CompanionOptions, CompanionStats, Level};
 use crate::config::ProgramParams;
-use crate::io::camera::{Camera, CameraSource};
-use crate::io::dive_log::DiveLog;
+use crate::io::camera::{log_jpeg, Camera, CameraSource};
+use crate::io::dive_log::{DiveLog, LogParams};
 use crate::io::frames::{encode_v2_signed, FrameSplitter, Signing};
 use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
 use crate::io::water_linked::{DvlReader, DvlReport};
@@ -117,7 +117,7 @@ struct CameraCounters {
 fn spawn_vision(
     source: CameraSource,
     params: &VisionParams,
-    jpeg_every: Option<usize>,
+    log_images: Option<LogParams>,
     clock: Clock,
     distance_m: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -170,12 +170,15 @@ fn spawn_vision(
                 Ok(view) => {
                     let templates = front.templates();
                     // The dive log keeps every Nth looked-at frame: encode only those.
-                    let mut jpeg = opencv::core::Vector::<u8>::new();
-                    if jpeg_every.is_some_and(|n| processed % n == 0) {
-                        let _ = opencv::imgcodecs::imencode(".jpg", &image, &mut jpeg, &opencv::core::Vector::new());
+                    let mut jpeg = Vec::new();
+                    if let Some(log) = log_images.as_ref().filter(|log| processed % log.camera_every == 0) {
+                        match log_jpeg(&image, log.camera_width_px, log.camera_jpeg_quality) {
+                            Ok(bytes) => jpeg = bytes,
+                            Err(e) => tracing::warn!("{e}"),
+                        }
                     }
                     processed += 1;
-                    if tx.blocking_send(VisionMessage::View(view, templates, jpeg.as_slice().to_vec())).is_err() {
+                    if tx.blocking_send(VisionMessage::View(view, templates, jpeg)).is_err() {
                         return;
                     }
                 }
@@ -223,11 +226,11 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
         eprintln!("foxglove: serving on ws://{addr}");
     }
     if let Some(source) = options.camera.clone() {
-        let jpeg_every = log.as_ref().map(|_| params.log.camera_every);
+        let log_images = log.as_ref().map(|_| params.log.clone());
         spawn_vision(
             source,
             &params.vision,
-            jpeg_every,
+            log_images,
             clock,
             distance_m.clone(),
             stop_threads.clone(),

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use base64::Engine;
 use foxglove::messages::{scene_entity_deletion, PoseInFrame, SceneEntity, SceneUpdate};
-use hippo3d::io::dive_log::hippo3d_msgs::{MavlinkFrame, Status};
+use hippo3d::io::dive_log::hippo3d_msgs::{MavlinkFrames, Status};
 use prost::Message;
 
 mod common;
@@ -162,14 +162,20 @@ fn mavlink_is_logged_as_whole_frames_and_the_status_plots() {
     for m in &logged {
         match m.topic.as_str() {
             "/mavlink/in" | "/mavlink/out" => {
-                let f = MavlinkFrame::decode(m.data.as_slice()).unwrap();
-                // The frame parses back to the message the summary names.
-                let (header, message) = hippo3d::io::frames::decode_frame(&f.frame).expect("a whole frame");
-                assert_eq!(mavlink::Message::message_name(&message), f.name);
-                assert_eq!(mavlink::Message::message_id(&message), f.message_id);
-                assert_eq!((header.system_id, u32::from(header.component_id)), (f.system_id, f.component_id));
-                if m.topic == "/mavlink/in" {
-                    *names.entry(f.name).or_default() += 1;
+                let batch = MavlinkFrames::decode(m.data.as_slice()).unwrap();
+                // A batch is logged at its first frame's time, and holds its frames in time order.
+                assert!(!batch.frames.is_empty());
+                assert_eq!(m.log_time, batch.frames[0].timestamp_us * 1000);
+                assert!(batch.frames.windows(2).all(|w| w[0].timestamp_us <= w[1].timestamp_us));
+                for f in batch.frames {
+                    // The frame parses back to the message the summary names.
+                    let (header, message) = hippo3d::io::frames::decode_frame(&f.frame).expect("a whole frame");
+                    assert_eq!(mavlink::Message::message_name(&message), f.name);
+                    assert_eq!(mavlink::Message::message_id(&message), f.message_id);
+                    assert_eq!((header.system_id, u32::from(header.component_id)), (f.system_id, f.component_id));
+                    if m.topic == "/mavlink/in" {
+                        *names.entry(f.name).or_default() += 1;
+                    }
                 }
             }
             "/hippo3d/status" => statuses.push(Status::decode(m.data.as_slice()).unwrap()),
@@ -189,6 +195,25 @@ fn mavlink_is_logged_as_whole_frames_and_the_status_plots() {
     assert_eq!(u64::from(last.templates), summary["templates"].as_u64().unwrap());
     assert_eq!(u64::from(last.recognitions), summary["views_recognised"].as_u64().unwrap());
     assert!(statuses.iter().filter(|s| s.dvl_ok).count() * 10 > statuses.len() * 8, "the DVL mostly ok");
+}
+
+#[test]
+fn camera_images_are_kept_small_and_decode() {
+    use opencv::prelude::*;
+    let (mcap, summary) = replayed();
+    let params = hippo3d::io::dive_log::LogParams::default();
+    let mut widths = Vec::new();
+    for m in read(mcap).iter().filter(|m| m.topic == "/camera/image") {
+        let image = foxglove::messages::CompressedImage::decode(m.data.as_slice()).unwrap();
+        assert_eq!(image.format, "jpeg");
+        let data = opencv::core::Vector::<u8>::from_slice(&image.data);
+        let decoded = opencv::imgcodecs::imdecode(&data, opencv::imgcodecs::IMREAD_COLOR).unwrap();
+        widths.push((decoded.cols(), decoded.rows()));
+    }
+    // Every `camera_every`-th looked-at frame, scaled down from the simulator's 640 × 480 (aspect kept).
+    let looked_at = summary["frames_processed"].as_u64().unwrap() as usize;
+    assert_eq!(widths.len(), looked_at.div_ceil(params.camera_every), "{widths:?}");
+    assert!(widths.iter().all(|&(w, h)| w == params.camera_width_px as i32 && h * 4 == w * 3), "{widths:?}");
 }
 
 /// The interpreter with Foxglove's published schema classes (`make test` makes it), or `HIPPO3D_PYTHON`.
@@ -255,7 +280,7 @@ fn a_log_whose_writer_was_killed_is_readable_up_to_its_last_chunk() {
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let m: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert!(!m["finished"].as_bool().unwrap(), "{m}");
-    let attitude = m["topics"]["/mavlink/in"]["messages"].as_u64().unwrap();
+    let attitude = m["topics"]["/mavlink/in"]["mavlink_frames"].as_u64().unwrap();
     // About 4 s of the dive made it to disk (chunks are closed every second of data time).
     assert!(attitude > 100, "{m}");
     assert!(m["duration_s"].as_f64().unwrap() > 2.0, "{m}");

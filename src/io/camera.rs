@@ -15,6 +15,23 @@ use opencv::videoio::{VideoCapture, CAP_ANY, CAP_FFMPEG, CAP_GSTREAMER, CAP_V4L2
 use crate::vision::features::read_image;
 use crate::vision::VisionError;
 
+/// An image as the dive log keeps it (`/camera/image`): scaled down to at most `width_px` wide (0: as it is, never
+/// up), JPEG at `quality` (1–100).
+pub fn log_jpeg(image: &Mat, width_px: u32, quality: u8) -> Result<Vec<u8>, VisionError> {
+    let mut scaled = Mat::default();
+    let source = if width_px > 0 && image.cols() > width_px as i32 {
+        let f = f64::from(width_px) / f64::from(image.cols());
+        opencv::imgproc::resize(image, &mut scaled, opencv::core::Size::new(0, 0), f, f, opencv::imgproc::INTER_AREA)?;
+        &scaled
+    } else {
+        image
+    };
+    let mut jpeg = opencv::core::Vector::<u8>::new();
+    let options = opencv::core::Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, i32::from(quality)]);
+    opencv::imgcodecs::imencode(".jpg", source, &mut jpeg, &options)?;
+    Ok(jpeg.to_vec())
+}
+
 /// Where images come from.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CameraSource {

@@ -29,6 +29,8 @@ pub struct DemoResult {
     pub replay: ReplaySummary,
     /// Files written.
     pub mcap: PathBuf,
+    /// The dive log's size, bytes.
+    pub mcap_bytes: u64,
     /// See `mcap`.
     pub plot: PathBuf,
 }
@@ -114,6 +116,7 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
         ate_ratio: hippo3d.ate_rmse_m / dead_reckoning.ate_rmse_m,
         dead_reckoning,
         hippo3d,
+        mcap_bytes: std::fs::metadata(&mcap).map(|m| m.len()).with_context(|| format!("reading {}", mcap.display()))?,
         replay: summary,
         mcap,
         plot,
@@ -161,7 +164,10 @@ impl DemoResult {
                 out.display()
             ),
             format!(
-                "open the dive in Foxglove: foxglove-studio {}   (or https://app.foxglove.dev → Open local file)",
+                "dive log: {:.1} MB ({:.1} MB per hour of dive); open it in Foxglove: foxglove-studio {}   (or \
+                 https://app.foxglove.dev → Open local file)",
+                self.mcap_bytes as f64 * 1e-6,
+                self.mcap_bytes as f64 * 1e-6 * 3600.0 / self.replay.duration_s.max(1.0),
                 self.mcap.display()
             ),
         ]

@@ -11,6 +11,7 @@ use foxglove::messages::{Log, Pose, PoseInFrame, SceneEntity, SceneUpdate};
 use prost::Message;
 use serde::Serialize;
 
+use crate::io::dive_log::hippo3d_msgs::MavlinkFrames;
 use crate::io::dive_log::scene;
 
 use crate::io::tum::Stamped;
@@ -22,6 +23,9 @@ pub struct TopicSummary {
     pub schema: String,
     /// Messages.
     pub messages: usize,
+    /// MAVLink frames, for `/mavlink/*` (whose messages are batches of frames).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mavlink_frames: Option<usize>,
     /// Whether log times never decrease on this topic.
     pub monotonic: bool,
 }
@@ -54,7 +58,7 @@ pub struct LogSummary {
     pub loop_closures: usize,
     /// Loop-closure events logged.
     pub loop_closure_events: usize,
-    /// Messages of the map, event and pose topics that did not decode.
+    /// Messages of the map, event, pose and MAVLink topics that did not decode.
     pub undecodable: usize,
     /// The final map.
     #[serde(skip)]
@@ -130,7 +134,7 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         let Ok(message) = message else { break };
         let topic = message.channel.topic.clone();
         let schema = message.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
-        let entry = topics.entry(topic.clone()).or_insert(TopicSummary { schema, messages: 0, monotonic: true });
+        let entry = topics.entry(topic.clone()).or_insert(TopicSummary { schema, messages: 0, mavlink_frames: None, monotonic: true });
         entry.messages += 1;
         let previous = last_time.insert(topic.clone(), message.log_time);
         if previous.is_some_and(|p| message.log_time < p) {
@@ -142,6 +146,10 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         match topic.as_str() {
             "/hippo3d/experience_map" => match SceneUpdate::decode(data) {
                 Ok(update) => apply(&mut scene, update),
+                Err(_) => undecodable += 1,
+            },
+            "/mavlink/in" | "/mavlink/out" => match MavlinkFrames::decode(data) {
+                Ok(batch) => *entry.mavlink_frames.get_or_insert(0) += batch.frames.len(),
                 Err(_) => undecodable += 1,
             },
             "/hippo3d/events" => match Log::decode(data) {
@@ -187,7 +195,10 @@ impl LogSummary {
             self.links,
             self.loop_closures
         )];
-        lines.extend(self.topics.iter().map(|(topic, t)| format!("  {topic:<26} {:<26} {:>7}", t.schema, t.messages)));
+        lines.extend(self.topics.iter().map(|(topic, t)| {
+            let frames = t.mavlink_frames.map(|n| format!(" ({n} frames)")).unwrap_or_default();
+            format!("  {topic:<26} {:<26} {:>7}{frames}", t.schema, t.messages)
+        }));
         lines.join("\n")
     }
 }

@@ -28,6 +28,18 @@ pub struct MavlinkFrame {
     /// The whole MAVLink 2 frame (header, payload, checksum).
     #[prost(bytes = "vec", tag = "5")]
     pub frame: Vec<u8>,
+    /// When it was received or sent, UNIX µs on the inputs' clock (the batch's log time is its first frame's).
+    #[prost(uint64, tag = "6")]
+    pub timestamp_us: u64,
+}
+
+/// The MAVLink frames of one direction over one `flush_period_s`, in order: one MCAP message per batch saves each
+/// frame's record header and message-index entry, which were most of `/mavlink/*`'s size.
+#[derive(Clone, PartialEq, Message)]
+pub struct MavlinkFrames {
+    /// The frames, oldest first.
+    #[prost(message, repeated, tag = "1")]
+    pub frames: Vec<MavlinkFrame>,
 }
 
 /// A camera frame looked at: the template it matched or became, and the candidates weighed.
@@ -157,8 +169,10 @@ pub fn descriptor_set() -> &'static [u8] {
                         field("system_id", 3, Type::Uint32, None),
                         field("component_id", 4, Type::Uint32, None),
                         field("frame", 5, Type::Bytes, None),
+                        field("timestamp_us", 6, Type::Uint64, None),
                     ],
                 ),
+                message("MavlinkFrames", vec![repeated(field("frames", 1, Type::Message, Some(".hippo3d.MavlinkFrame")))]),
                 message(
                     "View",
                     vec![
@@ -224,7 +238,7 @@ macro_rules! encode_as {
     };
 }
 
-encode_as!(MavlinkFrame, "hippo3d.MavlinkFrame");
+encode_as!(MavlinkFrames, "hippo3d.MavlinkFrames");
 encode_as!(View, "hippo3d.View");
 encode_as!(Status, "hippo3d.Status");
 

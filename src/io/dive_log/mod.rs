@@ -7,7 +7,8 @@
 //! Topics: `/tf` (`world` ENU → `ned`, `ned` → `base_link`), `/hippo3d/pose`, `/hippo3d/trajectory` and
 //! `/hippo3d/dead_reckoning` (line strips), `/hippo3d/experience_map` (spheres, odometry links, loop-closure
 //! links), `/hippo3d/pose_cells` (the x–y activity at the decoded z and yaw), `/hippo3d/status`, `/hippo3d/view`,
-//! `/camera/image`, `/mavlink/in`, `/mavlink/out` (frames with a decoded summary), `/hippo3d/events`.
+//! `/camera/image` (scaled down and re-encoded), `/mavlink/in`, `/mavlink/out` (frames with a decoded summary, in
+//! one batch per flush), `/hippo3d/events`.
 //!
 //! The map and the trajectories grow without being republished whole: an increment (new experiences and links, the
 //! trajectory's new segment) is a new scene entity that Foxglove adds to what the topic shows. A full snapshot
@@ -38,7 +39,7 @@ use thiserror::Error;
 use crate::core::{Hippo3d, MapEvent, StepOutput};
 use crate::io::foxglove_live::{LiveError, LiveView};
 use crate::vision::frontend::ViewObservation;
-use hippo3d_msgs::{Candidate, MavlinkFrame, Status, View};
+use hippo3d_msgs::{Candidate, MavlinkFrame, MavlinkFrames, Status, View};
 
 /// How important a logged event is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,14 +101,21 @@ pub enum LogError {
     /// The live view.
     #[error(transparent)]
     Live(#[from] LiveError),
+    /// A camera image that could not be encoded for the log.
+    #[error("camera image for the dive log: {0}")]
+    Image(#[from] crate::vision::VisionError),
 }
 
 /// Log settings (`[log]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LogParams {
-    /// Every this many looked-at camera frames one goes to `/camera/image`.
+    /// Every this many looked-at camera frames one goes to `/camera/image` …
     pub camera_every: usize,
+    /// … scaled down to at most this wide, pixels (0: as it came) …
+    pub camera_width_px: u32,
+    /// … as a JPEG of this quality, 1–100.
+    pub camera_jpeg_quality: u8,
     /// `/hippo3d/trajectory` and `/hippo3d/dead_reckoning` get their new segment this often, seconds (data time) …
     pub trajectory_period_s: f64,
     /// … holding one position per this many seconds.
@@ -133,6 +141,8 @@ impl Default for LogParams {
     fn default() -> Self {
         Self {
             camera_every: 5,
+            camera_width_px: 320,
+            camera_jpeg_quality: 75,
             trajectory_period_s: 10.0,
             trajectory_spacing_s: 1.0,
             map_period_s: 5.0,
@@ -158,6 +168,8 @@ impl LogParams {
         positive("log.status_period_s", self.status_period_s)?;
         positive("log.odometry_timeout_s", self.odometry_timeout_s)?;
         positive("log.flush_period_s", self.flush_period_s)?;
+        let q = self.camera_jpeg_quality;
+        check("log.camera_jpeg_quality", f64::from(q), (1..=100).contains(&q), "must be 1–100")?;
         check("log.camera_every", self.camera_every as f64, self.camera_every >= 1, "must be at least 1")
     }
 }
@@ -173,8 +185,8 @@ const TOPICS: [(&str, &str); 12] = [
     ("/hippo3d/status", "hippo3d.Status"),
     ("/hippo3d/view", "hippo3d.View"),
     ("/camera/image", "foxglove.CompressedImage"),
-    ("/mavlink/in", "hippo3d.MavlinkFrame"),
-    ("/mavlink/out", "hippo3d.MavlinkFrame"),
+    ("/mavlink/in", "hippo3d.MavlinkFrames"),
+    ("/mavlink/out", "hippo3d.MavlinkFrames"),
     ("/hippo3d/events", "foxglove.Log"),
 ];
 
@@ -203,10 +215,15 @@ impl<T: Encode> Topic<T> {
 
     /// Logs `message` at data time `t_us`; the log time never goes backwards on a topic.
     fn log(&mut self, t_us: u64, message: &T) {
+        self.log_counting(t_us, message, 1);
+    }
+
+    /// Logs `message`, which holds `items` records (a batch of frames), counting them.
+    fn log_counting(&mut self, t_us: u64, message: &T, items: usize) {
         let log_time = t_us.saturating_mul(1000).max(self.last_log_ns);
         self.last_log_ns = log_time;
         self.channel.log_with_time(message, log_time);
-        self.count += 1;
+        self.count += items;
     }
 
     /// Logs `message` to one live client only (a snapshot for a new subscriber).
@@ -227,9 +244,26 @@ struct Topics {
     status: Topic<Status>,
     view: Topic<View>,
     camera: Topic<CompressedImage>,
-    mavlink_in: Topic<MavlinkFrame>,
-    mavlink_out: Topic<MavlinkFrame>,
+    mavlink_in: Topic<MavlinkFrames>,
+    mavlink_out: Topic<MavlinkFrames>,
     events: Topic<Log>,
+}
+
+/// MAVLink frames waiting for their batch (logged at each flush).
+#[derive(Default)]
+struct Batch {
+    frames: Vec<MavlinkFrame>,
+}
+
+impl Batch {
+    /// Logs the frames gathered as one message at the first one's time, and starts a new batch.
+    fn log_to(&mut self, topic: &mut Topic<MavlinkFrames>) {
+        if let Some(first) = self.frames.first() {
+            let t_us = first.timestamp_us;
+            let n = self.frames.len();
+            topic.log_counting(t_us, &MavlinkFrames { frames: std::mem::take(&mut self.frames) }, n);
+        }
+    }
 }
 
 impl Topics {
@@ -374,6 +408,8 @@ pub struct DiveLog {
     loop_closures: u32,
     recognitions: u32,
     views: usize,
+    mavlink_in: Batch,
+    mavlink_out: Batch,
 }
 
 const TRAJECTORY_RGBA: [f64; 4] = [0.95, 0.75, 0.1, 1.0];
@@ -429,6 +465,8 @@ impl DiveLog {
             loop_closures: 0,
             recognitions: 0,
             views: 0,
+            mavlink_in: Batch::default(),
+            mavlink_out: Batch::default(),
         })
     }
 
@@ -437,13 +475,14 @@ impl DiveLog {
         self.live.as_ref().map(LiveView::addr)
     }
 
-    /// Messages logged per topic.
+    /// Messages logged per topic (MAVLink frames for `/mavlink/*`, which go out in batches).
     pub fn counts(&self) -> BTreeMap<&'static str, usize> {
         self.topics.counts()
     }
 
     fn maybe_flush(&mut self, t_us: u64) -> Result<(), LogError> {
         if t_us >= self.next_flush_us {
+            self.log_mavlink_batches();
             if self.next_flush_us != 0 {
                 if let Some(mcap) = &self.mcap {
                     mcap.flush()?;
@@ -452,6 +491,11 @@ impl DiveLog {
             self.next_flush_us = t_us + us(self.params.flush_period_s);
         }
         Ok(())
+    }
+
+    fn log_mavlink_batches(&mut self) {
+        self.mavlink_in.log_to(&mut self.topics.mavlink_in);
+        self.mavlink_out.log_to(&mut self.topics.mavlink_out);
     }
 
     fn start(&mut self, t_us: u64) -> u64 {
@@ -466,7 +510,7 @@ impl DiveLog {
     pub fn mavlink_in(&mut self, t_us: u64, header: &MavHeader, message: &MavMessage) -> Result<(), LogError> {
         self.start(t_us);
         if self.params.mavlink && self.topics.mavlink_in.wanted() {
-            self.topics.mavlink_in.log(t_us, &mavlink_frame(header, message));
+            self.mavlink_in.frames.push(mavlink_frame(t_us, header, message));
         }
         self.maybe_flush(t_us)
     }
@@ -477,7 +521,7 @@ impl DiveLog {
         self.answer_new_subscribers(t_us, slam);
         if self.params.mavlink && self.topics.mavlink_out.wanted() {
             for (header, message) in drained.messages {
-                self.topics.mavlink_out.log(t_us, &mavlink_frame(header, message));
+                self.mavlink_out.frames.push(mavlink_frame(t_us, header, message));
             }
         }
         let spacing = us(self.params.trajectory_spacing_s);
@@ -622,7 +666,23 @@ impl DiveLog {
         }
     }
 
-    /// A camera frame looked at, with what vision made of it.
+    /// Whether the next view's image goes to `/camera/image` (every `camera_every`-th, when anything listens).
+    pub fn image_due(&self) -> bool {
+        self.views % self.params.camera_every == 0 && self.topics.camera.wanted()
+    }
+
+    /// A camera frame looked at, decoded, with what vision made of it: the image is encoded for the log when due.
+    pub fn view_image(&mut self, image: &opencv::core::Mat, view: &ViewObservation) -> Result<(), LogError> {
+        let jpeg = if self.image_due() {
+            crate::io::camera::log_jpeg(image, self.params.camera_width_px, self.params.camera_jpeg_quality)?
+        } else {
+            Vec::new()
+        };
+        self.view(&jpeg, view)
+    }
+
+    /// A camera frame looked at, with what vision made of it (`jpeg`: the image as the log keeps it, made with
+    /// [`crate::io::camera::log_jpeg`] when [`Self::image_due`]; empty otherwise).
     pub fn view(&mut self, jpeg: &[u8], view: &ViewObservation) -> Result<(), LogError> {
         self.recognitions += u32::from(!view.new);
         let message = View {
@@ -652,6 +712,7 @@ impl DiveLog {
 
     /// Writes the final map and trajectories, closes the file (with its summary) and stops the live view.
     pub fn finish(mut self, t_us: u64, slam: &Hippo3d) -> Result<(), LogError> {
+        self.log_mavlink_batches();
         if let Some(map) = slam.experience_map() {
             self.topics.map.log(t_us, &scene::experience_map(t_us, map, 0, 0, 0));
         }
@@ -672,7 +733,7 @@ impl DiveLog {
     }
 }
 
-fn mavlink_frame(header: &MavHeader, message: &MavMessage) -> MavlinkFrame {
+fn mavlink_frame(t_us: u64, header: &MavHeader, message: &MavMessage) -> MavlinkFrame {
     use mavlink::Message;
     MavlinkFrame {
         name: message.message_name().to_string(),
@@ -680,6 +741,7 @@ fn mavlink_frame(header: &MavHeader, message: &MavMessage) -> MavlinkFrame {
         system_id: header.system_id,
         component_id: u32::from(header.component_id),
         frame: crate::io::frames::encode_v2(*header, message),
+        timestamp_us: t_us,
     }
 }
 
