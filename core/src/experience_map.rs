@@ -239,6 +239,36 @@ impl ExperienceMap {
         self.current
     }
 
+    /// The experiences made while view cell `view` was current, by id.
+    pub fn experiences_of_view(&self, view: usize) -> &[usize] {
+        self.by_view.get(&view).map_or(&[], Vec::as_slice)
+    }
+
+    /// Makes experience `id` the current one (the vehicle was found there on a loaded map).
+    /// # Panics
+    /// If `id` is not an experience of this map.
+    pub fn set_current(&mut self, id: usize) {
+        assert!(id < self.experiences.len(), "experience {id} is not in the map");
+        self.current = id;
+    }
+
+    /// The pose-cell centre at which the body is at `experience_from_body` from experience `id`: the inverse of
+    /// [`ExperienceMap::body_in_experience`], wrapped into the network.
+    pub fn cell_of_body(&self, id: usize, experience_from_body: &Isometry3<f64>) -> CellCoord {
+        let e = &self.experiences[id];
+        let [xy, z, yaw_cell] = self.cell_size;
+        let frame_yaw = if self.dims[3] == 1 { yaw_of(&e.map_from_experience.rotation) } else { e.cell.yaw * yaw_cell };
+        let d = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), frame_yaw) * experience_from_body.translation.vector;
+        let wrap = |v: f64, n: usize| v.rem_euclid(n as f64);
+        let dyaw = if self.dims[3] == 1 { 0.0 } else { yaw_of(&experience_from_body.rotation) / yaw_cell };
+        CellCoord {
+            x: wrap(e.cell.x + d.x / xy, self.dims[0]),
+            y: wrap(e.cell.y + d.y / xy, self.dims[1]),
+            z: wrap(e.cell.z + d.z / z, self.dims[2]),
+            yaw: wrap(e.cell.yaw + dyaw, self.dims[3]),
+        }
+    }
+
     /// The current experience.
     pub fn current_experience(&self) -> &Experience {
         &self.experiences[self.current]

@@ -112,6 +112,16 @@ pub enum MapEvent {
         /// How far the published position jumped, metres.
         jump_m: f64,
     },
+    /// The vehicle was found on a map loaded from an earlier dive ([`Hippo3d::begin_dive`]): from this step on the
+    /// published pose is in the map's frame.
+    Relocalised {
+        /// The experience it was found at.
+        experience: usize,
+        /// The recognitions that agreed.
+        recognitions: usize,
+        /// How far the published position moved from the provisional frame, metres.
+        jump_m: f64,
+    },
     /// A new view cell (template).
     NewViewCell {
         /// Its index.
@@ -134,8 +144,12 @@ pub struct StepOutput {
     pub position_sigma_m: f64,
     /// One-sigma yaw uncertainty, radians.
     pub yaw_sigma_rad: f64,
-    /// The current experience.
+    /// The current experience (while the vehicle is not yet found on a loaded map, the map's last one).
     pub experience: usize,
+    /// The pose is in the map's frame; false while a map loaded from an earlier dive has not yet found the vehicle
+    /// (the pose is then in this dive's provisional frame: its odometry from where it started).
+    #[serde(default = "yes")]
+    pub on_map: bool,
     /// The decoded pose-cell centre, cells.
     pub centre: CellCoord,
     /// The view activations applied in this step.
@@ -188,6 +202,30 @@ pub struct Hippo3d {
     #[serde(default)]
     last_view_us: Option<u64>,
     last_view_t_us: Option<u64>,
+    /// While the vehicle is not yet found on a map from an earlier dive: the recognitions so far.
+    #[serde(default)]
+    relocalisation: Option<Relocalisation>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The search for the vehicle on a loaded map ([`crate::params::RelocalisationParams`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct Relocalisation {
+    /// Recognised views of mapped places, oldest first, within `fix_window_m` of path.
+    recognitions: Vec<Recognition>,
+}
+
+/// One recognised view of a mapped place, with the offsets (map position − odometry position, NED metres) it
+/// proposes: one per experience of its view cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Recognition {
+    view_cell: usize,
+    /// Odometry path length when it was seen, metres.
+    path_m: f64,
+    offsets: Vec<(usize, Vector3<f64>)>,
 }
 
 /// A saved state that cannot be loaded.
@@ -231,6 +269,7 @@ impl Hippo3d {
             view_streak: None,
             last_view_us: None,
             last_view_t_us: None,
+            relocalisation: None,
             params,
         })
     }
@@ -253,6 +292,31 @@ impl Hippo3d {
     /// The experience map (none before the first odometry sample).
     pub fn experience_map(&self) -> Option<&ExperienceMap> {
         self.map.as_ref()
+    }
+
+    /// Starts a new dive on the map this SLAM holds (a map saved at the end of an earlier dive of the site and loaded
+    /// again): the odometry starts again where the vehicle is, which may be anywhere on the site. Until recognised
+    /// views of mapped places agree on where it is ([`crate::params::RelocalisationParams`]) the published pose is
+    /// in a provisional frame (`StepOutput::on_map` false) and the map does not grow; then a
+    /// [`MapEvent::Relocalised`] puts it on the map, and the map grows and is corrected with the new dive. Without
+    /// a map (no odometry step yet) there is nothing to find the vehicle on, and the dive starts a map as usual.
+    pub fn begin_dive(&mut self) {
+        if self.map.is_none() {
+            return;
+        }
+        self.odometry = None;
+        self.pending_views.clear();
+        self.dropped_views = 0;
+        self.active_view = None;
+        self.view_streak = None;
+        self.last_view_us = None;
+        self.last_view_t_us = None;
+        self.relocalisation = Some(Relocalisation::default());
+    }
+
+    /// Whether the vehicle is still to be found on a loaded map (see [`Hippo3d::begin_dive`]).
+    pub fn seeking_fix(&self) -> bool {
+        self.relocalisation.is_some()
     }
 
     /// Queues a view observation; it is applied in the next step. Views must come in time order. At most
@@ -307,6 +371,25 @@ impl Hippo3d {
         };
         let dyaw = wrapped_delta(yaw_now, yaw_of(&prev.ned_from_body), std::f64::consts::TAU);
         let position = prev.position + Vector3::new(step_ned.x, step_ned.y, down);
+        if self.relocalisation.is_some() {
+            let state = OdometryState {
+                t_us: input.t_us,
+                ned_from_body: input.ned_from_body,
+                depth_m: input.depth_m,
+                position,
+                odom_at_experience: prev.odom_at_experience,
+                sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
+                closure_t_us: prev.closure_t_us,
+                path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+            };
+            self.pose_cells.step(&PoseCellMotion {
+                heading_frame_xy_m: [forward, right],
+                down_m: down,
+                dyaw_rad: dyaw,
+                attitude_yaw_rad: yaw_now,
+            });
+            return Ok(self.seek_fix(state, input));
+        }
 
         // Views: learning and injection; a view that waited too long (odometry was missing) is dropped.
         let max_wait_us = (self.params.view_cells.max_pending_view_age_s * 1e6) as u64;
@@ -413,6 +496,27 @@ impl Hippo3d {
 
     /// The first sample: the map origin, the anchor experience and the packet's yaw.
     fn start(&mut self, input: &OdometryInput, yaw_now: f64) -> StepOutput {
+        if self.relocalisation.is_some() {
+            let pc = &self.params.pose_cells;
+            let centre = CellCoord {
+                x: (pc.n_x / 2) as f64,
+                y: (pc.n_y / 2) as f64,
+                z: (pc.n_z / 2) as f64,
+                yaw: (yaw_now / std::f64::consts::TAU * pc.n_yaw as f64).rem_euclid(pc.n_yaw as f64),
+            };
+            self.pose_cells.reset(centre);
+            let state = OdometryState {
+                t_us: input.t_us,
+                ned_from_body: input.ned_from_body,
+                depth_m: input.depth_m,
+                position: Vector3::zeros(),
+                odom_at_experience: level_pose(Vector3::zeros(), yaw_now),
+                sigma_growth_m: 0.0,
+                closure_t_us: input.t_us,
+                path_m: 0.0,
+            };
+            return self.seek_fix(state, input);
+        }
         let pc = &self.params.pose_cells;
         let centre = CellCoord {
             x: (pc.n_x / 2) as f64,
@@ -464,7 +568,12 @@ impl Hippo3d {
         let map = self.map.as_ref().expect("the map exists once odometry has started");
         let yaw_att = yaw_of(&input.ned_from_body);
         let odom_now = level_pose(state.position, yaw_att);
-        let level = map.current_experience().map_from_experience * (state.odom_at_experience.inverse() * odom_now);
+        let on_map = self.relocalisation.is_none();
+        let level = if on_map {
+            map.current_experience().map_from_experience * (state.odom_at_experience.inverse() * odom_now)
+        } else {
+            odom_now
+        };
         // Replace the attitude's yaw by the map's, keep its roll and pitch.
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
         let map_from_body = Isometry3::from_parts(level.translation, level.rotation * tilt);
@@ -480,11 +589,64 @@ impl Hippo3d {
             position_sigma_m,
             yaw_sigma_rad,
             experience: map.current(),
+            on_map,
             centre,
             views,
             events,
             dropped_views: 0,
         }
+    }
+
+    /// A step while the vehicle is not yet found on the loaded map: the views of mapped places are gathered as
+    /// recognitions, and when enough agree on one offset the vehicle is put on the map (see
+    /// [`crate::params::RelocalisationParams`]). The map neither grows nor learns views until then.
+    fn seek_fix(&mut self, mut state: OdometryState, input: &OdometryInput) -> StepOutput {
+        let r = self.params.relocalisation.clone();
+        let max_wait_us = (self.params.view_cells.max_pending_view_age_s * 1e6) as u64;
+        let views = std::mem::take(&mut self.pending_views);
+        let dropped_views = std::mem::take(&mut self.dropped_views)
+            + views.iter().filter(|v| input.t_us.saturating_sub(v.t_us) > max_wait_us).count();
+        let map = self.map.as_ref().expect("a map is loaded while seeking a fix");
+        let search = self.relocalisation.as_mut().expect("seeking a fix");
+        let mut added = false;
+        for view in views.iter().filter(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us) {
+            self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
+            let Some(cell) = self.view_cells.cell_of(view.template) else { continue };
+            let offsets: Vec<(usize, Vector3<f64>)> = map
+                .experiences_of_view(cell)
+                .iter()
+                .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
+                .collect();
+            if !offsets.is_empty() {
+                search.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, offsets });
+                added = true;
+            }
+        }
+        search.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
+        let fix = if added { best_fix(&search.recognitions, &r) } else { None };
+        let mut events = Vec::new();
+        if let Some(fix) = fix {
+            let yaw_now = yaw_of(&input.ned_from_body);
+            let map = self.map.as_mut().expect("a map is loaded while seeking a fix");
+            let found = level_pose(state.position + fix.offset, yaw_now);
+            let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
+            self.pose_cells.reset(map.cell_of_body(fix.experience, &experience_from_body));
+            map.set_current(fix.experience);
+            state.odom_at_experience = level_pose(state.position, yaw_now) * experience_from_body.inverse();
+            state.sigma_growth_m = fix.spread_m;
+            state.closure_t_us = input.t_us;
+            self.relocalisation = None;
+            events.push(MapEvent::Relocalised {
+                experience: fix.experience,
+                recognitions: fix.recognitions,
+                jump_m: fix.offset.norm(),
+            });
+        }
+        let centre = self.pose_cells.decode();
+        let mut output = self.publish(&state, input, events, Vec::new(), centre);
+        output.dropped_views = dropped_views;
+        self.odometry = Some(state);
+        output
     }
 
     fn check(&self, input: &OdometryInput) -> Result<(), InputError> {
@@ -544,16 +706,18 @@ impl Hippo3d {
         }
         self.view_cells.validate(self.pose_cells.activity().len())?;
         let n_views = self.view_cells.len();
+        if let Some(map) = &self.map {
+            map.validate()?;
+            if map.params() != &self.params.experience_map || map.pose_cell_dims() != self.pose_cells.dims() {
+                return inconsistent("the experience map was made with other parameters than the state's");
+            }
+            if map.experiences().iter().any(|e| e.view.is_some_and(|v| v >= n_views)) {
+                return inconsistent("an experience refers to a view cell that does not exist");
+            }
+        }
         match (&self.map, &self.odometry) {
             (None, None) => {}
-            (Some(map), Some(odometry)) => {
-                map.validate()?;
-                if map.params() != &self.params.experience_map || map.pose_cell_dims() != self.pose_cells.dims() {
-                    return inconsistent("the experience map was made with other parameters than the state's");
-                }
-                if map.experiences().iter().any(|e| e.view.is_some_and(|v| v >= n_views)) {
-                    return inconsistent("an experience refers to a view cell that does not exist");
-                }
+            (Some(_), Some(odometry)) => {
                 let o = odometry;
                 let finite = o.position.iter().chain(o.ned_from_body.coords.iter()).all(|v| v.is_finite())
                     && o.depth_m.is_none_or(f64::is_finite)
@@ -564,7 +728,19 @@ impl Hippo3d {
                     return inconsistent("the odometry state is not finite");
                 }
             }
+            (Some(_), None) if self.relocalisation.is_some() => {}
             _ => return inconsistent("the experience map and the odometry start together"),
+        }
+        if let Some(search) = &self.relocalisation {
+            let n_experiences = self.map.as_ref().map_or(0, |m| m.experiences().len());
+            let fits = search.recognitions.iter().all(|x| {
+                x.view_cell < n_views
+                    && x.path_m.is_finite()
+                    && x.offsets.iter().all(|(e, o)| *e < n_experiences && o.iter().all(|v| v.is_finite()))
+            });
+            if self.map.is_none() || !fits {
+                return inconsistent("the search for the vehicle on the map does not fit the map");
+            }
         }
         if self.active_view.is_some_and(|v| v >= n_views) || self.view_streak.is_some_and(|(v, _)| v >= n_views) {
             return inconsistent("the current view cell does not exist");
@@ -578,4 +754,56 @@ impl Hippo3d {
         }
         Ok(())
     }
+}
+
+/// Where the recognitions put the vehicle on the map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Fix {
+    /// The newest recognition's experience.
+    experience: usize,
+    /// Map position − odometry position, NED metres: the mean of the agreeing offsets.
+    offset: Vector3<f64>,
+    /// Recognitions that agree (the newest included).
+    recognitions: usize,
+    /// RMS distance of the agreeing offsets from their mean, metres.
+    spread_m: f64,
+}
+
+/// The fix the newest recognition makes with the older ones, if enough agree: for each experience the newest one
+/// proposes, the older recognitions whose nearest offset lies within the tolerance (which grows with the path
+/// between them) agree with it. The proposal with the most agreeing recognitions wins, then the smallest spread; it
+/// is a fix when it has `fix_recognitions` of them, from at least `fix_distinct_views` view cells.
+fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParams) -> Option<Fix> {
+    let (newest, older) = recognitions.split_last()?;
+    let mut best: Option<Fix> = None;
+    for &(experience, proposed) in &newest.offsets {
+        let mut agreeing = vec![proposed];
+        let mut views = vec![newest.view_cell];
+        for old in older {
+            let tolerance = r.fix_tolerance_m + r.fix_tolerance_per_metre * (newest.path_m - old.path_m).abs();
+            let nearest = old.offsets.iter().map(|(_, o)| *o).min_by(|a, b| {
+                (a - proposed).norm_squared().total_cmp(&(b - proposed).norm_squared())
+            });
+            if let Some(o) = nearest.filter(|o| (o - proposed).norm() <= tolerance) {
+                agreeing.push(o);
+                if !views.contains(&old.view_cell) {
+                    views.push(old.view_cell);
+                }
+            }
+        }
+        if agreeing.len() < r.fix_recognitions || views.len() < r.fix_distinct_views {
+            continue;
+        }
+        let offset = agreeing.iter().sum::<Vector3<f64>>() / agreeing.len() as f64;
+        let spread_m =
+            (agreeing.iter().map(|o| (o - offset).norm_squared()).sum::<f64>() / agreeing.len() as f64).sqrt();
+        let fix = Fix { experience, offset, recognitions: agreeing.len(), spread_m };
+        let better = best.is_none_or(|b| {
+            fix.recognitions > b.recognitions || (fix.recognitions == b.recognitions && fix.spread_m < b.spread_m)
+        });
+        if better {
+            best = Some(fix);
+        }
+    }
+    best
 }

@@ -39,6 +39,8 @@ pub struct Params {
     pub uncertainty: UncertaintyParams,
     /// Odometry intake.
     pub odometry: OdometryParams,
+    /// Finding the vehicle on a map loaded from an earlier dive.
+    pub relocalisation: RelocalisationParams,
 }
 
 /// Pose-cell network (DESIGN.md §2.1).
@@ -258,6 +260,38 @@ impl Default for OdometryParams {
     }
 }
 
+/// Finding the vehicle on a map from an earlier dive ([`crate::Hippo3d::begin_dive`]). Until it is found, the
+/// vehicle is in a provisional frame: this dive's odometry from where it started. Every recognised view of a mapped
+/// place proposes where that frame lies on the map: the offset from the vehicle's odometry position to each
+/// experience of the view cell. The vehicle is found when enough recognitions, of more than one place, propose the
+/// same offset. The attitude's yaw is absolute (compass), so the offset is a translation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RelocalisationParams {
+    /// Recognitions that must agree on one offset (the newest included); ≥ 2.
+    pub fix_recognitions: usize,
+    /// Of them, at least this many different view cells (one look-alike place seen again and again is not a fix); ≥ 1.
+    pub fix_distinct_views: usize,
+    /// Two recognitions agree when their offsets differ by at most this, metres …
+    pub fix_tolerance_m: f64,
+    /// … plus this fraction of the odometry path between them (its drift), metres per metre.
+    pub fix_tolerance_per_metre: f64,
+    /// Recognitions older than this much odometry path are forgotten, metres.
+    pub fix_window_m: f64,
+}
+
+impl Default for RelocalisationParams {
+    fn default() -> Self {
+        Self {
+            fix_recognitions: 3,
+            fix_distinct_views: 2,
+            fix_tolerance_m: 1.0,
+            fix_tolerance_per_metre: 0.05,
+            fix_window_m: 30.0,
+        }
+    }
+}
+
 impl Params {
     /// Parses a TOML parameter file (missing keys take their defaults) and validates it.
     pub fn from_toml_str(text: &str) -> Result<Self, ParamsError> {
@@ -365,6 +399,17 @@ impl Params {
         let o = &self.odometry;
         positive("odometry.max_integration_interval_s", o.max_integration_interval_s)?;
         positive("odometry.max_speed_mps", o.max_speed_mps)?;
+        let r = &self.relocalisation;
+        check("relocalisation.fix_recognitions", r.fix_recognitions as f64, r.fix_recognitions >= 2, "must be ≥ 2")?;
+        check(
+            "relocalisation.fix_distinct_views",
+            r.fix_distinct_views as f64,
+            (1..=r.fix_recognitions).contains(&r.fix_distinct_views),
+            "must be 1 ..= relocalisation.fix_recognitions",
+        )?;
+        positive("relocalisation.fix_tolerance_m", r.fix_tolerance_m)?;
+        non_negative("relocalisation.fix_tolerance_per_metre", r.fix_tolerance_per_metre)?;
+        positive("relocalisation.fix_window_m", r.fix_window_m)?;
         Ok(())
     }
 }

@@ -1,0 +1,130 @@
+//! A map from an earlier dive, loaded for the next one: the vehicle starts elsewhere on the site, is found by views
+//! of mapped places that agree, and continues on the map; look-alike places alone never give a fix.
+
+use hippo3d_core::{BodyMotion, Hippo3d, MapEvent, OdometryInput, Params, StepOutput, ViewInput};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// One sample of a dive around a 6 m-radius circle of the site at 0.4 m/s (10 Hz odometry, views at 5 Hz): the
+/// inputs, and the true position in the site frame (dive 1 starts at its origin, heading north, at 4 m depth).
+struct Sample {
+    odometry: OdometryInput,
+    view: Option<ViewInput>,
+    truth: Vector3<f64>,
+}
+
+/// `laps` laps starting at angle `start_rad` on the circle, at `t0_us`; views name the 1.5 m square of the site
+/// the vehicle is over (`wrong` of them another template), or always `stuck_template` when given.
+fn dive(seed: u64, start_rad: f64, laps: f64, t0_us: u64, stuck_template: Option<u64>) -> Vec<Sample> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (radius, speed, dt) = (6.0, 0.4, 0.1);
+    let rate = speed / radius;
+    let steps = (laps * std::f64::consts::TAU / rate / dt) as usize;
+    (0..steps)
+        .map(|i| {
+            let t_us = t0_us + i as u64 * 100_000;
+            let angle = start_rad + rate * i as f64 * dt;
+            let truth = Vector3::new(radius * angle.sin(), radius * (1.0 - angle.cos()), 0.0);
+            let odometry = OdometryInput {
+                t_us,
+                motion: BodyMotion::Velocity(Vector3::new(speed + rng.gen_range(-0.02..0.02), 0.0, 0.0)),
+                ned_from_body: UnitQuaternion::from_euler_angles(0.0, 0.0, angle + rng.gen_range(-0.005..0.005)),
+                depth_m: Some(4.0 + truth.z),
+                bridged_s: 0.0,
+                lost_s: 0.0,
+            };
+            let view = (i % 2 == 0).then(|| {
+                let place = ((truth.x / 1.5).floor() as i64 * 1000 + (truth.y / 1.5).floor() as i64) as u64;
+                let template = stuck_template.unwrap_or(if rng.gen_bool(0.05) { 500_000 + i as u64 } else { place });
+                ViewInput { t_us, template, score: 1.0 }
+            });
+            Sample { odometry, view, truth }
+        })
+        .collect()
+}
+
+fn run(slam: &mut Hippo3d, samples: &[Sample]) -> Vec<StepOutput> {
+    samples
+        .iter()
+        .map(|s| {
+            if let Some(v) = s.view {
+                slam.add_view(v).unwrap();
+            }
+            slam.step(&s.odometry).unwrap()
+        })
+        .collect()
+}
+
+/// Dive 1 (two laps from the site's origin), saved and loaded as a new dive would load it.
+fn mapped_site() -> Hippo3d {
+    let mut slam = Hippo3d::new(Params::default()).unwrap();
+    let outputs = run(&mut slam, &dive(1, 0.0, 2.0, 1_000_000_000, None));
+    let closures = outputs.iter().flat_map(|o| &o.events).filter(|e| matches!(e, MapEvent::LoopClosure { .. }));
+    assert!(closures.count() > 0, "dive 1 closes its loop");
+    let mut slam = Hippo3d::load_state(&slam.save_state().unwrap()).unwrap();
+    slam.begin_dive();
+    slam
+}
+
+#[test]
+fn a_dive_starting_elsewhere_on_the_site_is_found_on_the_map_and_stays_on_it() {
+    let mut slam = mapped_site();
+    assert!(slam.seeking_fix());
+    let experiences_before = slam.experience_map().unwrap().experiences().len();
+    // Dive 2 starts a quarter of the circle away, an hour later.
+    let samples = dive(2, std::f64::consts::FRAC_PI_2, 1.5, 4_600_000_000, None);
+    let outputs = run(&mut slam, &samples);
+    let found = outputs
+        .iter()
+        .position(|o| o.events.iter().any(|e| matches!(e, MapEvent::Relocalised { .. })))
+        .expect("the vehicle is found on the map");
+    assert_eq!(outputs.iter().flat_map(|o| &o.events).filter(|e| matches!(e, MapEvent::Relocalised { .. })).count(), 1);
+    assert!(outputs[..found].iter().all(|o| !o.on_map) && outputs[found..].iter().all(|o| o.on_map));
+    // Before the fix: the provisional frame, this dive's odometry from its start, and the map does not grow.
+    assert!(outputs[0].map_from_body.translation.vector.norm() < 1e-9);
+    let path_m = 0.4 * found as f64 * 0.1;
+    assert!(path_m < 20.0, "found after {path_m:.1} m");
+    // After it: the site frame, within a metre, and the map grows with the new dive.
+    let errors: Vec<f64> = outputs[found..]
+        .iter()
+        .zip(&samples[found..])
+        .map(|(o, s)| (o.map_from_body.translation.vector - s.truth).norm())
+        .collect();
+    let worst = errors.iter().cloned().fold(0.0, f64::max);
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    eprintln!("found after {path_m:.1} m of path; on the map: mean error {mean:.2} m, worst {worst:.2} m");
+    assert!(mean < 0.6 && worst < 1.5, "error on the map: mean {mean:.2} m, worst {worst:.2} m");
+    assert!(slam.experience_map().unwrap().experiences().len() >= experiences_before);
+    assert!(!slam.seeking_fix());
+}
+
+#[test]
+fn one_look_alike_place_seen_again_and_again_is_not_a_fix() {
+    let mut slam = mapped_site();
+    // Every view names one mapped template, wherever the vehicle is.
+    let mapped = 0u64; // the 1.5 m square at the site's origin, seen on dive 1
+    let outputs = run(&mut slam, &dive(3, std::f64::consts::PI, 1.0, 4_600_000_000, Some(mapped)));
+    assert!(outputs.iter().all(|o| !o.on_map && o.events.is_empty()));
+    assert!(slam.seeking_fix());
+}
+
+#[test]
+fn a_saved_search_continues_bit_identically() {
+    let samples = dive(4, std::f64::consts::FRAC_PI_2, 1.0, 4_600_000_000, None);
+    let (first, second) = samples.split_at(8);
+    let mut slam = mapped_site();
+    run(&mut slam, first);
+    assert!(slam.seeking_fix());
+    let mut reloaded = Hippo3d::load_state(&slam.save_state().unwrap()).unwrap();
+    assert_eq!(run(&mut slam, second), run(&mut reloaded, second));
+}
+
+#[test]
+fn without_a_map_a_new_dive_starts_one() {
+    let mut slam = Hippo3d::new(Params::default()).unwrap();
+    slam.begin_dive();
+    assert!(!slam.seeking_fix());
+    let outputs = run(&mut slam, &dive(5, 0.0, 0.2, 1_000_000_000, None));
+    assert!(outputs.iter().all(|o| o.on_map));
+}
