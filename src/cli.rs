@@ -64,6 +64,33 @@ pub enum Bench {
     /// Simulated dives (quay, reef, sand, pipeline) generated or reused, replayed with their frames and scored
     /// against the truth: ATE vs dead reckoning, closures and false closures, recovery after each lock loss.
     Dives(DivesArgs),
+    /// Maps that outlive a dive: per site, dive 1 with --map-out, then dive 2 (another path, another start) with
+    /// --map-in and without; dive 2's ATE in the site frame, the path until it is found on the map, false fixes,
+    /// the map's size and load time.
+    MultiDive(MultiDiveArgs),
+}
+
+/// `bench multi-dive`.
+#[derive(Args)]
+pub struct MultiDiveArgs {
+    /// Dive 1's seed (its world's too); dive 2 has this + 500 (default: development seed 1; --held-out: 101).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run a held-out seed (README), on which no parameter was chosen.
+    #[arg(long)]
+    pub held_out: bool,
+    /// Sites, comma-separated (default: pipeline-dives, reef, quay).
+    #[arg(long, default_value = "")]
+    pub scenarios: String,
+    /// Where the generated dives are kept (and reused).
+    #[arg(long, default_value = "dives/bench")]
+    pub dives: PathBuf,
+    /// Parameter file (default: the built-in defaults).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `bench dives`.
@@ -150,6 +177,9 @@ pub struct RunArgs {
     /// counted), and everything sent is signed.
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
+    /// Maps from earlier dives.
+    #[command(flatten)]
+    pub maps: MapFileArgs,
     /// Stop by itself after this many seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -191,9 +221,38 @@ pub struct ReplayArgs {
     /// ardupilot, px4, or auto: whose covariance encoding to use.
     #[arg(long, default_value = "auto")]
     pub autopilot: String,
+    /// Maps from earlier dives.
+    #[command(flatten)]
+    pub maps: MapFileArgs,
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Maps that outlive a dive (`run` and `replay`).
+#[derive(Args, Debug, Clone, Default)]
+pub struct MapFileArgs {
+    /// Start from this map of the site (written by --map-out on an earlier dive): the vehicle may start anywhere
+    /// on it and is found by the views of mapped places ([map] publish_before_fix says what is sent until then).
+    #[arg(long, value_name = "FILE")]
+    pub map_in: Option<PathBuf>,
+    /// Write the map at the end of the session, and on SIGINT/SIGTERM (the loaded map grown by this dive).
+    #[arg(long, value_name = "FILE")]
+    pub map_out: Option<PathBuf>,
+    /// Stop with an error when the --map-in map cannot be used (otherwise: a warning, and an empty map).
+    #[arg(long, requires = "map_in")]
+    pub require_map: bool,
+}
+
+impl MapFileArgs {
+    /// The drivers' map options.
+    pub fn options(&self) -> hippo3d::replay::MapOptions {
+        hippo3d::replay::MapOptions {
+            map_in: self.map_in.clone(),
+            map_out: self.map_out.clone(),
+            require_map: self.require_map,
+        }
+    }
 }
 
 /// Trajectory errors against the truth: ATE (unaligned and SE(3)-aligned), RPE per 10 m, final error.
@@ -239,7 +298,7 @@ pub struct DemoArgs {
 /// Summarise a dive log (MCAP): duration, topics and counts, experiences, links, loop closures; export the
 #[derive(Args)]
 pub struct MapArgs {
-    /// The .mcap file.
+    /// A dive log (.mcap) or a map file (--map-out).
     pub file: PathBuf,
     /// Write the final experience map here (JSON: experiences, odometry and loop-closure links).
     #[arg(long)]

@@ -48,6 +48,8 @@ pub struct ProgramParams {
     pub vision: crate::vision::VisionParams,
     /// The MCAP dive log.
     pub log: crate::io::dive_log::LogParams,
+    /// Maps from earlier dives.
+    pub map: crate::companion::MapParams,
 }
 
 /// Removes `[name]` from `table` and parses it (defaults when absent).
@@ -63,7 +65,7 @@ fn take_section<T: DeserializeOwned + Default>(
 
 impl ProgramParams {
     /// Parses a parameter file: `[inputs]` for the input settings, `[companion]` for the link and output, `[vision]`
-    /// for the camera front end, `[log]` for the MCAP dive log, every
+    /// for the camera front end, `[log]` for the MCAP dive log, `[map]` for maps from earlier dives, every
     /// other section for the core. Unknown keys and out-of-range values are errors naming the key.
     pub fn from_toml_str(text: &str) -> Result<Self, crate::core::ParamsError> {
         use crate::core::ParamsError;
@@ -76,8 +78,9 @@ impl ProgramParams {
         vision.validate()?;
         let log: crate::io::dive_log::LogParams = take_section(&mut table, "log")?;
         log.validate()?;
+        let map: crate::companion::MapParams = take_section(&mut table, "map")?;
         let rest = toml::to_string(&table).map_err(|e| ParamsError::Parse(e.to_string()))?;
-        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision, log })
+        Ok(Self { slam: crate::core::Params::from_toml_str(&rest)?, inputs, companion, vision, log, map })
     }
 
     /// Reads a parameter file.

@@ -12,7 +12,7 @@ use hippo3d::io::frames::Signing;
 use hippo3d::io::link::LinkAddr;
 use hippo3d::replay::{ReplayOptions, ReplayTargets};
 use hippo3d::run::RunOptions;
-use hippo3d::tools::{bench_dives, case_study_one, demo, eval, map_summary, soak, vision_tools};
+use hippo3d::tools::{bench_dives, bench_multi_dive, case_study_one, demo, eval, map_summary, soak, vision_tools};
 use hippo3d::vision::vocabulary::TrainOptions;
 
 fn main() -> Result<()> {
@@ -35,6 +35,21 @@ fn main() -> Result<()> {
             let scenarios: Vec<String> = a.scenarios.split(',').map(|s| s.trim().to_string()).collect();
             let scenarios_dir = std::path::Path::new("sitl/scenarios");
             let result = bench_dives::run(&params, scenarios_dir, &scenarios, &seeds, a.held_out, &a.dives)?;
+            print(a.json, &result, || result.text())
+        }
+        Command::Bench { bench: Bench::MultiDive(a) } => {
+            let params = cli::load_params(a.params.as_deref())?;
+            let seed = a.seed.unwrap_or(if a.held_out { 101 } else { 1 });
+            if a.held_out != bench_dives::HELD_OUT_SEEDS.contains(&seed) {
+                bail!(
+                    "seed {seed}: the held-out seeds {:?} go with --held-out, and only they",
+                    bench_dives::HELD_OUT_SEEDS
+                );
+            }
+            let sites: Vec<String> =
+                a.scenarios.split(',').map(str::trim).filter(|s| !s.is_empty()).map(String::from).collect();
+            let scenarios_dir = std::path::Path::new("sitl/scenarios");
+            let result = bench_multi_dive::run(&params, scenarios_dir, &a.dives, &sites, seed)?;
             print(a.json, &result, || result.text())
         }
         Command::Bench { bench: Bench::Soak(a) } => {
@@ -78,6 +93,7 @@ fn run(a: cli::RunArgs) -> Result<()> {
         camera: a.camera.as_deref().map(CameraSource::parse).transpose()?,
         mcap: a.mcap,
         foxglove: a.foxglove,
+        maps: a.maps.options(),
         signing: a
             .signing_key
             .as_deref()
@@ -95,6 +111,7 @@ fn replay(a: cli::ReplayArgs) -> Result<()> {
         frames: a.frames,
         companion: CompanionOptions { autopilot: cli::parse_autopilot(&a.autopilot)?, ..Default::default() },
         stop: None,
+        maps: a.maps.options(),
     };
     let targets = ReplayTargets {
         mcap: a.mcap,
@@ -122,6 +139,20 @@ fn run_demo(a: cli::DemoArgs) -> Result<()> {
 }
 
 fn map(a: cli::MapArgs) -> Result<()> {
+    if map_summary::is_map_file(&a.file) {
+        let summary = map_summary::summarise_map_file(&a.file)?;
+        if let Some(path) = &a.export {
+            std::fs::write(path, serde_json::to_string_pretty(&summary.map)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        if a.trajectory.is_some() {
+            bail!(
+                "{}: a map file holds no trajectory (a dive log does: hippo3d map DIVE.mcap --trajectory)",
+                a.file.display()
+            );
+        }
+        return print(a.json, &summary, || summary.text(&a.file));
+    }
     let summary = map_summary::summarise(&a.file)?;
     if let Some(path) = &a.export {
         std::fs::write(path, serde_json::to_string_pretty(&summary.map)?)

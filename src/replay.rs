@@ -14,6 +14,7 @@ use crate::core::StepOutput;
 use crate::io::camera::list_frames;
 use crate::io::dive_log::{DiveLog, EstimateRecord, LogEvent, LogLevel, Produced};
 use crate::io::link::{Clock, Link, LinkAddr};
+use crate::io::map_file::{DiveRecord, MapFile};
 use crate::io::tlog::TlogReader;
 use crate::io::tum::write_tum;
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
@@ -68,6 +69,8 @@ pub struct ReplaySummary {
     pub duration_s: f64,
     /// Stopped early by SIGINT/SIGTERM.
     pub interrupted: bool,
+    /// With `--map-in`: the map loaded (how long it took), and when the vehicle was found on it.
+    pub map: Option<MapReport>,
     /// Log time / wall time.
     pub real_time_factor: f64,
     /// The barometer used for depth (`scaled_pressure`, `scaled_pressure2`, `scaled_pressure3`), if any.
@@ -94,6 +97,11 @@ pub struct ReplayOutput {
     pub dead_reckoning: Vec<Stamped>,
     /// Events.
     pub events: Vec<Event>,
+    /// The first odometry step and the step that found the vehicle on a loaded map: data time, µs, and odometry
+    /// path, metres.
+    pub first_step: Option<(u64, f64)>,
+    /// See `first_step`.
+    pub relocalised: Option<(u64, f64)>,
 }
 
 /// Receives what the replay produces as it goes (frames to send, MCAP logging).
@@ -209,6 +217,118 @@ pub(crate) fn produced(drained: &Drained) -> Produced<'_> {
     }
 }
 
+/// Maps from earlier dives for a session (`--map-in`, `--map-out`, `--require-map`).
+#[derive(Debug, Clone, Default)]
+pub struct MapOptions {
+    /// Start from this map (the vehicle may be anywhere on its site).
+    pub map_in: Option<PathBuf>,
+    /// Write the map here at the end (and on SIGINT/SIGTERM): the loaded one grown by this dive, or this dive's.
+    pub map_out: Option<PathBuf>,
+    /// A map that does not load is an error (otherwise a warning, and the dive starts an empty map).
+    pub require_map: bool,
+}
+
+impl MapOptions {
+    /// Whether a vision front end must exist for the map's templates even without a camera.
+    pub fn any(&self) -> bool {
+        self.map_in.is_some() || self.map_out.is_some()
+    }
+}
+
+/// What became of the maps of a session.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct MapReport {
+    /// The map loaded, if one was.
+    pub loaded: Option<PathBuf>,
+    /// Why the map given was not used (it did not load and `--require-map` was not given).
+    pub refused: Option<String>,
+    /// Experiences and templates it had.
+    pub loaded_experiences: usize,
+    /// See `loaded_experiences`.
+    pub loaded_templates: usize,
+    /// Reading and checking it took, seconds.
+    pub load_s: f64,
+    /// Found on the map: data time since the first odometry step, seconds, and odometry path, metres.
+    pub relocalised_after_s: Option<f64>,
+    /// See `relocalised_after_s`.
+    pub relocalised_after_m: Option<f64>,
+    /// The map written, and its size in bytes.
+    pub written: Option<PathBuf>,
+    /// See `written`.
+    pub written_bytes: u64,
+}
+
+/// A map loaded for a new dive, with the dives that made it.
+pub struct LoadedMap {
+    /// The SLAM on the map (after `begin_dive`).
+    pub slam: crate::core::Hippo3d,
+    /// The dives that built it.
+    pub dives: Vec<DiveRecord>,
+}
+
+/// The map to start from: read, checked against this run's vocabulary and parameters, and made ready for a new dive
+/// (its templates go into `vision`). A map that does not load is an error with `require_map`; otherwise it is
+/// reported (warning) and the dive starts an empty map.
+pub fn load_map(
+    options: &MapOptions,
+    params: &ProgramParams,
+    vision: Option<&mut ViewFrontEnd>,
+    report: &mut MapReport,
+) -> Result<Option<LoadedMap>> {
+    let Some(path) = &options.map_in else { return Ok(None) };
+    let started = Instant::now();
+    let name = path.display().to_string();
+    let loaded = MapFile::load(path).and_then(|map| {
+        if let Some(vision) = vision.as_deref() {
+            map.check_fits(&name, &params.slam, vision)?;
+        }
+        Ok(map)
+    });
+    let loaded = loaded.and_then(|map| {
+        let (experiences, templates) =
+            (map.slam.experience_map().map_or(0, |m| m.experiences().len()), map.templates.len());
+        map.into_new_dive(&name, &params.slam, vision).map(|(slam, dives)| (slam, dives, experiences, templates))
+    });
+    report.load_s = started.elapsed().as_secs_f64();
+    match loaded {
+        Ok((slam, dives, experiences, templates)) => {
+            report.loaded = Some(path.clone());
+            report.loaded_experiences = experiences;
+            report.loaded_templates = templates;
+            tracing::info!(
+                "map {name}: {experiences} experiences, {templates} templates from {} dive(s), loaded in {:.2} s",
+                dives.len(),
+                report.load_s
+            );
+            Ok(Some(LoadedMap { slam, dives }))
+        }
+        Err(e) if options.require_map => Err(e).context("--require-map"),
+        Err(e) => {
+            tracing::warn!("{e}: starting an empty map");
+            report.refused = Some(e.to_string());
+            Ok(None)
+        }
+    }
+}
+
+/// Writes the map of this dive (the loaded one grown by it) to `--map-out`, whole (a temporary file, then rename).
+pub fn save_map(
+    options: &MapOptions,
+    companion: &Companion,
+    vision: Option<&ViewFrontEnd>,
+    earlier: &[DiveRecord],
+    this_dive: DiveRecord,
+    report: &mut MapReport,
+) -> Result<()> {
+    let Some(path) = &options.map_out else { return Ok(()) };
+    let vision = vision.context("a map needs the vision front end (its vocabulary and templates)")?;
+    let map = MapFile::of(companion.slam(), vision, earlier, this_dive);
+    map.save(path).with_context(|| format!("writing the map {}", path.display()))?;
+    report.written = Some(path.clone());
+    report.written_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    Ok(())
+}
+
 /// How to replay.
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {
@@ -220,6 +340,8 @@ pub struct ReplayOptions {
     pub companion: CompanionOptions,
     /// Set (by a signal handler) to stop early: the replay ends as at the end of the log, sinks finished.
     pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// Maps from earlier dives.
+    pub maps: MapOptions,
 }
 
 /// Replays `tlog` through the companion; `sink` sees every output as it is made.
@@ -245,6 +367,12 @@ pub fn replay(
             output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
             output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
             output.events.extend(drained.events);
+            for s in &drained.steps {
+                output.first_step.get_or_insert((s.t_us, companion.distance_m()));
+                if s.events.iter().any(|e| matches!(e, crate::core::MapEvent::Relocalised { .. })) {
+                    output.relocalised.get_or_insert((s.t_us, companion.distance_m()));
+                }
+            }
             Ok(())
         };
     let mut records = reader.by_ref().peekable();
@@ -252,9 +380,17 @@ pub fn replay(
         Some(dir) => list_frames(dir).with_context(|| format!("camera frames in {}", dir.display()))?,
         None => Vec::new(),
     };
-    let mut front = match &options.frames {
-        Some(_) => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
-        None => None,
+    let mut front = match options.frames.is_some() || options.maps.any() {
+        true => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
+        false => None,
+    };
+    let mut map_report = MapReport::default();
+    let earlier_dives = match load_map(&options.maps, params, front.as_mut(), &mut map_report)? {
+        Some(loaded) => {
+            companion.load_map(loaded.slam, params.map.clone());
+            loaded.dives
+        }
+        None => Vec::new(),
     };
     summary.frames = frames.len();
     let mut next_frame = 0;
@@ -322,6 +458,21 @@ pub fn replay(
         companion.shutdown(t_us);
         collect(&mut companion, sink, t_us, &mut output)?;
         sink.finish(t_us, &companion)?;
+    }
+    if let (Some((t0, d0)), Some((t, d))) = (output.first_step, output.relocalised) {
+        map_report.relocalised_after_s = Some(t.saturating_sub(t0) as f64 * 1e-6);
+        map_report.relocalised_after_m = Some(d - d0);
+    }
+    let record = DiveRecord {
+        source: tlog.display().to_string(),
+        start_us: first.unwrap_or(0),
+        end_us: last.unwrap_or(0),
+        experiences: companion.slam().experience_map().map_or(0, |m| m.experiences().len()),
+        templates: front.as_ref().map_or(0, |f| f.templates()),
+    };
+    save_map(&options.maps, &companion, front.as_ref(), &earlier_dives, record, &mut map_report)?;
+    if options.maps.any() {
+        summary.map = Some(map_report);
     }
     summary.missing_inputs = companion.missing_inputs();
     summary.depth_source = companion.stats.depth_source.clone();

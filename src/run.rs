@@ -20,9 +20,10 @@ use crate::io::camera::{log_jpeg, Camera, CameraSource};
 use crate::io::dive_log::{DiveLog, LogParams};
 use crate::io::frames::{encode_v2_signed, FrameSplitter, Signing};
 use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
+use crate::io::map_file::DiveRecord;
 use crate::io::water_linked::{DvlReader, DvlReport};
+use crate::replay::{load_map, save_map, MapOptions, MapReport};
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
-use crate::vision::VisionParams;
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -43,6 +44,8 @@ pub struct RunOptions {
     pub signing: Option<Signing>,
     /// Serve the dive log's topics live to Foxglove on this `HOST:PORT` (the tether's address).
     pub foxglove: Option<String>,
+    /// Maps from earlier dives.
+    pub maps: MapOptions,
 }
 
 /// What a session did, printed at the end.
@@ -50,6 +53,8 @@ pub struct RunOptions {
 pub struct RunSummary {
     /// Seconds run.
     pub duration_s: f64,
+    /// With `--map-in`/`--map-out`: the maps loaded and written.
+    pub map: Option<MapReport>,
     /// Companion counters.
     pub companion: CompanionStats,
     /// Frames that did not parse.
@@ -116,15 +121,14 @@ struct CameraCounters {
 #[allow(clippy::too_many_arguments)]
 fn spawn_vision(
     source: CameraSource,
-    params: &VisionParams,
+    mut front: ViewFrontEnd,
     log_images: Option<LogParams>,
     clock: Clock,
     distance_m: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     tx: mpsc::Sender<VisionMessage>,
     counters: Arc<CameraCounters>,
-) -> Result<()> {
-    let mut front = ViewFrontEnd::from_params(params).context("vision front end")?;
+) -> Result<std::thread::JoinHandle<ViewFrontEnd>> {
     let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel::<(u64, opencv::core::Mat)>(1);
     let name = source.to_string();
     let camera_stop = stop.clone();
@@ -158,7 +162,7 @@ fn spawn_vision(
             }
         }
     })?;
-    std::thread::Builder::new().name("vision".into()).spawn(move || {
+    let vision = std::thread::Builder::new().name("vision".into()).spawn(move || {
         let mut processed = 0usize;
         while !stop.load(Ordering::Relaxed) {
             let Ok((t_us, image)) = frame_rx.recv_timeout(Duration::from_millis(100)) else { continue };
@@ -179,14 +183,15 @@ fn spawn_vision(
                     }
                     processed += 1;
                     if tx.blocking_send(VisionMessage::View(view, templates, jpeg)).is_err() {
-                        return;
+                        break;
                     }
                 }
                 Err(e) => tracing::warn!("vision: {e}"),
             }
         }
+        front
     })?;
-    Ok(())
+    Ok(vision)
 }
 
 enum DvlMessage {
@@ -207,6 +212,19 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     let mut companion =
         Companion::new(params.slam.clone(), params.inputs.clone(), params.companion.clone(), options.companion.clone())
             .context("parameters")?;
+    // The vision front end: for the camera, and for the map's templates (kept even without a camera).
+    let mut front = match options.camera.is_some() || options.maps.any() {
+        true => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
+        false => None,
+    };
+    let mut map_report = MapReport::default();
+    let earlier_dives = match load_map(&options.maps, params, front.as_mut(), &mut map_report)? {
+        Some(loaded) => {
+            companion.load_map(loaded.slam, params.map.clone());
+            loaded.dives
+        }
+        None => Vec::new(),
+    };
     let (dvl_tx, mut dvl_rx) = mpsc::channel::<(u64, DvlMessage)>(64);
     if let Some(addr) = options.wl_dvl.clone() {
         tokio::spawn(wl_dvl_task(addr, dvl_tx, clock));
@@ -225,18 +243,20 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     if let Some(addr) = log.as_ref().and_then(DiveLog::live_addr) {
         eprintln!("foxglove: serving on ws://{addr}");
     }
+    let mut vision_thread = None;
     if let Some(source) = options.camera.clone() {
         let log_images = log.as_ref().map(|_| params.log.clone());
-        spawn_vision(
+        let front = front.take().context("vision front end")?;
+        vision_thread = Some(spawn_vision(
             source,
-            &params.vision,
+            front,
             log_images,
             clock,
             distance_m.clone(),
             stop_threads.clone(),
             vision_tx,
             counters.clone(),
-        )?;
+        )?);
     } else {
         drop(vision_tx);
     }
@@ -317,10 +337,25 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     }
     let t_us = clock.now_us();
     stop_threads.store(true, Ordering::Relaxed);
+    drop(vision_rx); // a vision thread waiting to send gives up, and hands its front end (the templates) back
+    if let Some(thread) = vision_thread {
+        front = Some(thread.join().map_err(|_| anyhow::anyhow!("the vision thread panicked"))?);
+    }
     companion.shutdown(t_us);
     flush(&mut companion, &link, log.as_mut(), options.signing.as_ref(), t_us);
     if let Some(log) = log.take() {
         log.finish(t_us, companion.slam()).context("finishing the dive log")?;
+    }
+    let record = DiveRecord {
+        source: options.link.to_string(),
+        start_us: started,
+        end_us: t_us,
+        experiences: companion.slam().experience_map().map_or(0, |m| m.experiences().len()),
+        templates: front.as_ref().map_or(0, |f| f.templates()),
+    };
+    save_map(&options.maps, &companion, front.as_ref(), &earlier_dives, record, &mut map_report)?;
+    if options.maps.any() {
+        summary.map = Some(map_report);
     }
     link.flush(Duration::from_millis(500)).await;
     summary.duration_s = (t_us - started) as f64 * 1e-6;

@@ -258,7 +258,8 @@ impl ExperienceMap {
         let e = &self.experiences[id];
         let [xy, z, yaw_cell] = self.cell_size;
         let frame_yaw = if self.dims[3] == 1 { yaw_of(&e.map_from_experience.rotation) } else { e.cell.yaw * yaw_cell };
-        let d = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), frame_yaw) * experience_from_body.translation.vector;
+        let d =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), frame_yaw) * experience_from_body.translation.vector;
         let wrap = |v: f64, n: usize| v.rem_euclid(n as f64);
         let dyaw = if self.dims[3] == 1 { 0.0 } else { yaw_of(&experience_from_body.rotation) / yaw_cell };
         CellCoord {
@@ -277,6 +278,11 @@ impl ExperienceMap {
     /// A correction is still under way.
     pub fn is_correcting(&self) -> bool {
         self.correcting
+    }
+
+    /// Takes new matching and correction settings (see [`crate::Hippo3d::retune`]).
+    pub fn set_params(&mut self, params: ExperienceMapParams) {
+        self.params = params;
     }
 
     /// The parameters the map was made with.

@@ -314,6 +314,21 @@ impl Hippo3d {
         self.relocalisation = Some(Relocalisation::default());
     }
 
+    /// Takes new settings for what does not shape the network: the experience map's matching and correction,
+    /// uncertainty, odometry and relocalisation (a loaded map with this run's parameter file). The pose-cell and
+    /// view-cell parameters must stay the state's own.
+    pub fn retune(&mut self, params: Params) -> Result<(), StateError> {
+        params.validate()?;
+        if params.pose_cells != self.params.pose_cells || params.view_cells != self.params.view_cells {
+            return Err(StateError::Inconsistent("the pose-cell and view-cell parameters are the state's own"));
+        }
+        if let Some(map) = &mut self.map {
+            map.set_params(params.experience_map.clone());
+        }
+        self.params = params;
+        Ok(())
+    }
+
     /// Whether the vehicle is still to be found on a loaded map (see [`Hippo3d::begin_dive`]).
     pub fn seeking_fix(&self) -> bool {
         self.relocalisation.is_some()
@@ -781,9 +796,11 @@ fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParam
         let mut views = vec![newest.view_cell];
         for old in older {
             let tolerance = r.fix_tolerance_m + r.fix_tolerance_per_metre * (newest.path_m - old.path_m).abs();
-            let nearest = old.offsets.iter().map(|(_, o)| *o).min_by(|a, b| {
-                (a - proposed).norm_squared().total_cmp(&(b - proposed).norm_squared())
-            });
+            let nearest = old
+                .offsets
+                .iter()
+                .map(|(_, o)| *o)
+                .min_by(|a, b| (a - proposed).norm_squared().total_cmp(&(b - proposed).norm_squared()));
             if let Some(o) = nearest.filter(|o| (o - proposed).norm() <= tolerance) {
                 agreeing.push(o);
                 if !views.contains(&old.view_cell) {

@@ -74,7 +74,8 @@ pub fn generate(scenario: &Scenario, scenario_text: &str, out: &Path, options: O
     }
     tlog.finish().with_context(|| format!("writing {}", tlog_path.display()))?;
     let truth_path = out.join("truth.tum");
-    write_tum(scenario, &truth, &truth_path)?;
+    write_tum(scenario, &truth, &truth_path, true)?;
+    write_tum(scenario, &truth, &out.join("truth-site.tum"), false)?;
     let copy = out.join("scenario.toml");
     std::fs::write(&copy, scenario_text).with_context(|| format!("writing {}", copy.display()))?;
     let (frames, render_ms_per_frame) = if options.frames && scenario.camera.enabled {
@@ -143,11 +144,13 @@ pub fn unix_us(scenario: &Scenario, t_s: f64) -> u64 {
 }
 
 /// Writes the truth as TUM (`t x y z qx qy qz qw`): t in UNIX seconds (the tlog's clock), the body's position in
-/// NED relative to the start position, and its attitude (body FRD to NED).
-fn write_tum(scenario: &Scenario, truth: &[TruthSample], path: &Path) -> Result<()> {
+/// NED relative to the start position (`from_start`; else in the site's frame, the waypoints'), and its attitude
+/// (body FRD to NED).
+fn write_tum(scenario: &Scenario, truth: &[TruthSample], path: &Path, from_start: bool) -> Result<()> {
     let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut w = BufWriter::new(file);
-    let origin = truth.first().map(|t| t.position_ned).unwrap_or_default();
+    let origin =
+        if from_start { truth.first().map(|t| t.position_ned).unwrap_or_default() } else { Default::default() };
     for t in truth {
         let p = t.position_ned - origin;
         let q = t.ned_from_body;

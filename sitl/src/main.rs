@@ -49,6 +49,10 @@ enum Command {
         /// Replace only the world's seed (the site's look: texture, rocks, boulders).
         #[arg(long, value_name = "M")]
         world_seed: Option<u64>,
+        /// Start at this waypoint (0 is the first) of the same path: a second dive of the site from elsewhere.
+        /// `truth-site.tum` has both dives' truths in the site's frame.
+        #[arg(long, value_name = "K")]
+        start_waypoint: Option<usize>,
     },
     /// A live fake ArduSub on a MAVLink link, in real time; prints (and writes) a report at the end.
     Vehicle {
@@ -146,10 +150,18 @@ fn window(flag: &str, text: Option<String>) -> Result<Option<(f64, f64)>> {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Generate { scenario, out, no_frames, seed, world_seed } => {
+        Command::Generate { scenario, out, no_frames, seed, world_seed, start_waypoint } => {
             let text = std::fs::read_to_string(&scenario).with_context(|| format!("reading {}", scenario.display()))?;
-            let (parsed, text) =
+            let (mut parsed, mut text) =
                 Scenario::with_seeds(&text, seed, world_seed).with_context(|| format!("{}", scenario.display()))?;
+            if let Some(k) = start_waypoint {
+                parsed.start_at_waypoint(k).with_context(|| format!("{}: --start-waypoint", scenario.display()))?;
+                let whole = toml::to_string(&parsed).context("writing the scenario's copy")?;
+                text = format!(
+                    "# `{}` with seed {}, world seed {}, from waypoint {k} (written by hippo3d-sitl)\n{whole}",
+                    parsed.name, parsed.seed, parsed.world.seed
+                );
+            }
             let options = Options { frames: !no_frames, progress: std::io::stderr().is_terminal() };
             let g = generate(&parsed, &text, &out, options)?;
             let losses = g.dvl_dropouts.iter().fold(0.0, |sum, d| sum + d[1] - d[0]);

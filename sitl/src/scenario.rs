@@ -404,6 +404,25 @@ impl Scenario {
         }
     }
 
+    /// The same site and path, flown from waypoint `k` (a second dive of the site that starts elsewhere): a closed
+    /// path (last waypoint = first) is flown round from `k` back to `k`; an open one from `k` to its end. The
+    /// waypoints stay in the site's frame, so the truths of both dives are in one frame (`truth-site.tum`).
+    pub fn start_at_waypoint(&mut self, k: usize) -> Result<(), ScenarioError> {
+        let w = &self.path.waypoints;
+        let bad = |reason: String| Err(ScenarioError::Invalid { key: "start waypoint", reason });
+        if k + 1 >= w.len() {
+            return bad(format!("{k} is not a waypoint before the last of {}", w.len()));
+        }
+        let closed = w.first() == w.last();
+        self.path.waypoints = if closed {
+            let ring = &w[..w.len() - 1];
+            (0..=ring.len()).map(|i| ring[(k + i) % ring.len()]).collect()
+        } else {
+            w[k..].to_vec()
+        };
+        self.validate()
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), ScenarioError> {
         let bad = |key: &'static str, reason: &str| Err(ScenarioError::Invalid { key, reason: reason.to_string() });

@@ -38,7 +38,9 @@ use self::publisher::LastUpdate;
 use self::startup::{Command, InFlight, OriginState};
 use crate::core::{Hippo3d, Params, ParamsError, StepOutput, ViewInput};
 
-pub use self::params::{AutopilotChoice, CompanionOptions, CompanionParams, DvlSource, GeoOrigin, COMPONENT_ID};
+pub use self::params::{
+    AutopilotChoice, CompanionOptions, CompanionParams, DvlSource, GeoOrigin, MapParams, PublishBeforeFix, COMPONENT_ID,
+};
 
 /// How important an event is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -88,6 +90,8 @@ pub struct CompanionStats {
     pub views: usize,
     /// Loop closures.
     pub loop_closures: usize,
+    /// Times the vehicle was found on a loaded map (0 or 1 a dive).
+    pub relocalisations: usize,
     /// Estimates published.
     pub estimates: usize,
     /// Resets announced (reset_counter increments).
@@ -128,6 +132,8 @@ pub struct Companion {
     params: CompanionParams,
     options: CompanionOptions,
     slam: Hippo3d,
+    /// With a map loaded from an earlier dive: what to send before the fix.
+    map: Option<MapParams>,
     fuser: InputFuser,
     autopilot: Option<AutopilotLink>,
     started: bool,
@@ -194,6 +200,7 @@ impl Companion {
         inputs.validate()?;
         Ok(Self {
             slam: Hippo3d::new(slam)?,
+            map: None,
             fuser: InputFuser::new(inputs),
             params,
             options,
@@ -228,6 +235,12 @@ impl Companion {
             steps: Vec::new(),
             stats: CompanionStats::default(),
         })
+    }
+
+    /// Navigates on a map from an earlier dive (its SLAM state, after `begin_dive`), before the first input.
+    pub fn load_map(&mut self, slam: Hippo3d, params: MapParams) {
+        self.slam = slam;
+        self.map = Some(params);
     }
 
     /// The SLAM.

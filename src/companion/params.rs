@@ -155,6 +155,26 @@ impl GeoOrigin {
     }
 }
 
+/// What to send before the vehicle is found on a map loaded from an earlier dive (`[map]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PublishBeforeFix {
+    /// Nothing: the autopilot gets positions only in the map's frame.
+    Nothing,
+    /// The estimate in a provisional frame (this dive's odometry from where it started), so that position hold
+    /// works from the start; the fix then moves it onto the map with `reset_counter` + 1.
+    #[default]
+    Provisional,
+}
+
+/// Maps from earlier dives (`[map]`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MapParams {
+    /// What to send until the vehicle is found on a loaded map.
+    pub publish_before_fix: PublishBeforeFix,
+}
+
 /// Where inputs come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DvlSource {

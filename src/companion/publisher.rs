@@ -21,6 +21,8 @@ pub(super) struct LastUpdate {
     odom_from_body: Isometry3<f64>,
     position_sigma_m: f64,
     yaw_sigma_rad: f64,
+    /// The pose is in the map's frame (false before the fix on a loaded map).
+    on_map: bool,
 }
 
 impl Companion {
@@ -54,6 +56,17 @@ impl Companion {
             }
         }
         for e in &out.events {
+            if let MapEvent::Relocalised { experience, recognitions, jump_m } = e {
+                self.stats.relocalisations += 1;
+                let text = format!(
+                    "relocalised on the map: experience {experience}, {recognitions} recognitions agreed, moved \
+                     {jump_m:.1} m from the provisional frame"
+                );
+                self.event(out.t_us, Level::Info, text);
+                self.status_text(MavSeverity::MAV_SEVERITY_INFO, "Hippo3D relocalised on the map");
+                self.reset_wanted = true; // the frame changed: the EKF takes the new position at once
+                self.pending_jump = Vector3::zeros();
+            }
             if let MapEvent::LoopClosure { from, to, jump_m } = e {
                 self.stats.loop_closures += 1;
                 let text = format!("loop closure: experience {from} recognised as {to}, correction {jump_m:.2} m");
@@ -71,6 +84,7 @@ impl Companion {
             odom_from_body: out.odom_from_body,
             position_sigma_m: out.position_sigma_m,
             yaw_sigma_rad: out.yaw_sigma_rad,
+            on_map: out.on_map,
         });
         self.steps.push(out);
     }
@@ -79,6 +93,9 @@ impl Companion {
     /// attitude; `Err` says why there is none.
     pub fn estimate(&self, t_us: u64) -> Result<(Isometry3<f64>, f64, f64), &'static str> {
         let Some(u) = self.last_update else { return Err("no SLAM update yet") };
+        if !u.on_map && self.map.as_ref().is_some_and(|m| m.publish_before_fix == super::PublishBeforeFix::Nothing) {
+            return Err("not yet found on the map");
+        }
         let dt_s = t_us.saturating_sub(u.t_us) as f64 / US;
         if dt_s > self.params.max_propagation_s {
             return Err("stale: no odometry");

@@ -16,6 +16,7 @@ pub mod dive_log;
 pub mod foxglove_live;
 pub mod frames;
 pub mod link;
+pub mod map_file;
 pub mod tlog;
 pub mod tum;
 pub mod water_linked;

@@ -145,20 +145,29 @@ impl ReplaySink for ClosureTimes {
 
 /// The dive of `scenario` with `seed` in `dir`, generated unless the same scenario text and seed made it.
 fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
+    ensure_dive_from(scenario, seed, None, dir)
+}
+
+/// As [`ensure_dive`]; with `second`, (world seed, start waypoint): a dive of the site of that world seed, with
+/// `seed`'s path noise, starting at that waypoint (`hippo3d-sitl generate --world-seed --start-waypoint`).
+pub(crate) fn ensure_dive_from(scenario: &Path, seed: u64, second: Option<(u64, usize)>, dir: &Path) -> Result<()> {
     let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
-    let key = format!("{text}\nseed = {seed}\n");
+    let mut key = format!("{text}\nseed = {seed}\n");
+    if let Some((world, start)) = second {
+        key.push_str(&format!("world_seed = {world}\nstart_waypoint = {start}\n"));
+    }
     let key_file = dir.join("bench-key.txt");
     let complete = dir.join("dive.tlog").exists() && dir.join("truth.tum").exists() && dir.join("frames").exists();
     if complete && std::fs::read_to_string(&key_file).ok().as_deref() == Some(key.as_str()) {
         return Ok(());
     }
     eprintln!("generating {} seed {seed} into {} (once; later runs reuse it)…", scenario.display(), dir.display());
-    let status = Command::new(crate::tools::demo::sitl_binary())
-        .arg("generate")
-        .arg("--scenario")
-        .arg(scenario)
-        .arg("--seed")
-        .arg(seed.to_string())
+    let mut command = Command::new(crate::tools::demo::sitl_binary());
+    command.arg("generate").arg("--scenario").arg(scenario).arg("--seed").arg(seed.to_string());
+    if let Some((world, start)) = second {
+        command.args(["--world-seed", &world.to_string(), "--start-waypoint", &start.to_string()]);
+    }
+    let status = command
         .arg("--out")
         .arg(dir)
         .stdout(std::process::Stdio::from(std::io::stderr())) // our stdout may be --json

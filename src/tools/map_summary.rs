@@ -134,7 +134,12 @@ pub fn summarise(path: &Path) -> Result<LogSummary> {
         let Ok(message) = message else { break };
         let topic = message.channel.topic.clone();
         let schema = message.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
-        let entry = topics.entry(topic.clone()).or_insert(TopicSummary { schema, messages: 0, mavlink_frames: None, monotonic: true });
+        let entry = topics.entry(topic.clone()).or_insert(TopicSummary {
+            schema,
+            messages: 0,
+            mavlink_frames: None,
+            monotonic: true,
+        });
         entry.messages += 1;
         let previous = last_time.insert(topic.clone(), message.log_time);
         if previous.is_some_and(|p| message.log_time < p) {
@@ -199,6 +204,133 @@ impl LogSummary {
             let frames = t.mavlink_frames.map(|n| format!(" ({n} frames)")).unwrap_or_default();
             format!("  {topic:<26} {:<26} {:>7}{frames}", t.schema, t.messages)
         }));
+        lines.join("\n")
+    }
+}
+
+/// What `hippo3d map FILE` prints for a map file (`--map-out`).
+#[derive(Debug, Clone, Serialize)]
+pub struct MapFileSummary {
+    /// The file's format version.
+    pub format_version: u32,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// Reading and checking it took, seconds.
+    pub load_s: f64,
+    /// Experiences, links and loop closures.
+    pub experiences: usize,
+    /// See `experiences`.
+    pub links: usize,
+    /// See `experiences`.
+    pub loop_closures: usize,
+    /// Vision templates and view cells.
+    pub templates: usize,
+    /// See `templates`.
+    pub view_cells: usize,
+    /// The covered area: the experiences' bounding box in the map frame, NED metres, [min, max].
+    pub extent_m: Option<[[f64; 3]; 2]>,
+    /// The vocabulary it needs (SHA-256) and its detector.
+    pub vocabulary_sha256: String,
+    /// See `vocabulary_sha256`.
+    pub detector: String,
+    /// The dives that built it.
+    pub dives: Vec<crate::io::map_file::DiveRecord>,
+    /// The map (for `--export`).
+    #[serde(skip)]
+    pub map: MapExport,
+}
+
+/// Whether `path` is a map file (not a dive log).
+pub fn is_map_file(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 12];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && &head == crate::io::map_file::MAGIC
+}
+
+/// Reads a map file.
+pub fn summarise_map_file(path: &Path) -> Result<MapFileSummary> {
+    let started = std::time::Instant::now();
+    let file = crate::io::map_file::MapFile::load(path)?;
+    let load_s = started.elapsed().as_secs_f64();
+    let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    let mut export = MapExport::default();
+    let (mut links, mut loop_closures, mut extent) = (0, 0, None::<[[f64; 3]; 2]>);
+    if let Some(map) = file.slam.experience_map() {
+        let position = |id: usize| -> [f64; 3] {
+            let v = map.experiences()[id].map_from_experience.translation.vector;
+            [v.x, v.y, v.z]
+        };
+        for id in 0..map.experiences().len() {
+            let p = position(id);
+            export.experiences.push(p);
+            let e = extent.get_or_insert([p, p]);
+            for axis in 0..3 {
+                e[0][axis] = e[0][axis].min(p[axis]);
+                e[1][axis] = e[1][axis].max(p[axis]);
+            }
+        }
+        for link in map.links() {
+            let pair = [position(link.from), position(link.to)];
+            if link.loop_closure {
+                export.loop_closure_links.push(pair);
+            } else {
+                export.odometry_links.push(pair);
+            }
+        }
+        links = map.links().len();
+        loop_closures = export.loop_closure_links.len();
+    }
+    Ok(MapFileSummary {
+        format_version: crate::io::map_file::FORMAT_VERSION,
+        bytes,
+        load_s,
+        experiences: export.experiences.len(),
+        links,
+        loop_closures,
+        templates: file.templates.len(),
+        view_cells: file.slam.view_cells().len(),
+        extent_m: extent,
+        vocabulary_sha256: file.vocabulary_sha256.clone(),
+        detector: file.detector.name().to_string(),
+        dives: file.dives.clone(),
+        map: export,
+    })
+}
+
+impl MapFileSummary {
+    /// The summary as text.
+    pub fn text(&self, file: &Path) -> String {
+        let mut lines = vec![format!(
+            "{}: map (format {}), {:.2} MB, loaded in {:.3} s: {} experiences, {} links, {} loop closures, {} templates",
+            file.display(),
+            self.format_version,
+            self.bytes as f64 * 1e-6,
+            self.load_s,
+            self.experiences,
+            self.links,
+            self.loop_closures,
+            self.templates
+        )];
+        if let Some([lo, hi]) = self.extent_m {
+            lines.push(format!(
+                "  covers north {:.1} … {:.1} m, east {:.1} … {:.1} m, down {:.1} … {:.1} m (map frame)",
+                lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+            ));
+        }
+        lines.push(format!(
+            "  vocabulary {} ({}…)",
+            self.detector,
+            &self.vocabulary_sha256[..12.min(self.vocabulary_sha256.len())]
+        ));
+        for d in &self.dives {
+            lines.push(format!(
+                "  dive {}: {:.0} s, {} experiences, {} templates at its end",
+                d.source,
+                d.end_us.saturating_sub(d.start_us) as f64 * 1e-6,
+                d.experiences,
+                d.templates
+            ));
+        }
         lines.join("\n")
     }
 }

@@ -13,6 +13,7 @@
 //!   `fuzz/` and the corpus replay test `tests/fuzz_corpus.rs`.
 
 pub mod bench_dives;
+pub mod bench_multi_dive;
 pub mod case_study_one;
 pub mod demo;
 pub mod eval;

@@ -38,7 +38,7 @@ impl ViewObservation {
 }
 
 /// Keypoints and compact descriptors kept for geometric verification (the strongest ones).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Geometry {
     points: Vec<[f32; 2]>,
     compact: Vec<u8>,
@@ -69,6 +69,17 @@ impl Geometry {
     fn bytes(&self) -> usize {
         self.points.len() * std::mem::size_of::<[f32; 2]>() + self.compact.len()
     }
+}
+
+/// A template as a map file keeps it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SavedTemplate {
+    /// When it was made, µs.
+    pub t_us: u64,
+    /// Its histogram.
+    pub histogram: BowVector,
+    /// Its keypoints and compact descriptors, for verification.
+    pub geometry: Geometry,
 }
 
 /// An image ready to be matched.
@@ -266,5 +277,50 @@ impl ViewFrontEnd {
     /// The store (for its templates' times).
     pub fn store(&self) -> &TemplateStore {
         &self.store
+    }
+
+    /// The vocabulary in use.
+    pub fn vocabulary(&self) -> &Vocabulary {
+        &self.vocabulary
+    }
+
+    /// Every template with what recognising it again takes (histogram, keypoints and descriptors), by id.
+    pub fn saved_templates(&self) -> Vec<SavedTemplate> {
+        (0..self.store.len())
+            .filter_map(|id| self.store.get(id as u32).map(|t| (id, t)))
+            .map(|(id, t)| SavedTemplate {
+                t_us: t.t_us,
+                histogram: t.histogram.clone(),
+                geometry: self.geometry[id].clone(),
+            })
+            .collect()
+    }
+
+    /// Takes templates saved by [`Self::saved_templates`] (with this front end's vocabulary), before any image:
+    /// they keep their ids, and new ones follow.
+    pub fn restore_templates(&mut self, templates: Vec<SavedTemplate>) -> Result<(), VisionError> {
+        let words = self.vocabulary.len() as u32;
+        let bytes_per = templates.iter().map(|t| t.geometry.bytes_per).find(|&b| b > 0).unwrap_or(0);
+        let path = self.params.vocabulary_path().display().to_string();
+        if !self.store.is_empty() {
+            return Err(VisionError::Vocabulary { path, why: "templates are restored before any image".into() });
+        }
+        for (id, t) in templates.iter().enumerate() {
+            let g = &t.geometry;
+            let fits = t.histogram.0.iter().all(|&(w, v)| w < words && v.is_finite())
+                && t.histogram.0.windows(2).all(|p| p[0].0 < p[1].0)
+                && (g.points.is_empty() || g.bytes_per == bytes_per)
+                && bytes_per <= 512
+                && g.compact.len() == g.points.len() * g.bytes_per
+                && g.points.iter().flatten().all(|v| v.is_finite());
+            if !fits {
+                return Err(VisionError::Vocabulary { path, why: format!("saved template {id} does not fit it") });
+            }
+        }
+        for t in templates {
+            self.store.insert(t.t_us, t.histogram);
+            self.geometry.push(t.geometry);
+        }
+        Ok(())
     }
 }

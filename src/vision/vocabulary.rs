@@ -182,6 +182,21 @@ impl Vocabulary {
         Self::from_file(file, &name)
     }
 
+    /// Its identity: SHA-256 of its words (centres, idf, detector and descriptor layout), hex. A map is recognised
+    /// only with the vocabulary it was made with.
+    pub fn fingerprint(&self) -> String {
+        use sha2::Digest;
+        let f = &self.file;
+        let mut hash = sha2::Sha256::new();
+        hash.update(f.detector.name().as_bytes());
+        hash.update((f.descriptor_len as u64).to_le_bytes());
+        hash.update((f.words as u64).to_le_bytes());
+        for v in f.idf.iter().chain(&f.centres) {
+            hash.update(v.to_le_bytes());
+        }
+        hash.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    }
+
     /// The detector it was trained for.
     pub fn detector(&self) -> Detector {
         self.file.detector

@@ -21,9 +21,14 @@ pub fn scenario(name: &str) -> PathBuf {
 /// Generates the dive of scenario `name` into a fresh temporary directory named by `tag`; `frames` renders the
 /// camera too.
 pub fn generate(name: &str, tag: &str, frames: bool) -> PathBuf {
+    generate_with(name, tag, frames, &[])
+}
+
+/// As [`generate`], with more arguments for `hippo3d-sitl generate` (`--seed`, `--world-seed`, `--start-waypoint`).
+pub fn generate_with(name: &str, tag: &str, frames: bool, args: &[&str]) -> PathBuf {
     let out = std::env::temp_dir().join(format!("hippo3d-{tag}-{}", std::process::id()));
     let mut command = Command::new(sitl_binary());
-    command.arg("generate").arg("--scenario").arg(scenario(name)).arg("--out").arg(&out);
+    command.arg("generate").arg("--scenario").arg(scenario(name)).arg("--out").arg(&out).args(args);
     if !frames {
         command.arg("--no-frames");
     }

@@ -172,7 +172,10 @@ pub fn descriptor_set() -> &'static [u8] {
                         field("timestamp_us", 6, Type::Uint64, None),
                     ],
                 ),
-                message("MavlinkFrames", vec![repeated(field("frames", 1, Type::Message, Some(".hippo3d.MavlinkFrame")))]),
+                message(
+                    "MavlinkFrames",
+                    vec![repeated(field("frames", 1, Type::Message, Some(".hippo3d.MavlinkFrame")))],
+                ),
                 message(
                     "View",
                     vec![
