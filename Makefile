@@ -53,7 +53,7 @@ FUZZ_SECONDS ?= 600
 FUZZ_TARGET_DIR ?= $(CURDIR)/target/fuzz
 FUZZ_BUILD := -s none --codegen-units 16
 FUZZ_LIMITS := -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=1024 -print_final_stats=1
-FUZZ_TARGETS := frame_splitter:4096 tlog:8192 water_linked:4096 params:16384 companion:4096
+FUZZ_TARGETS := frame_splitter:4096 tlog:8192 water_linked:4096 params:16384 companion:4096 map_file:65536
 
 fuzz: deps
 	@$(CARGO) +nightly --version >/dev/null 2>&1 || { echo "make fuzz needs Rust nightly (rustup toolchain install nightly)"; exit 1; }

@@ -68,6 +68,8 @@ struct Outcome {
     stopped_in_s: Option<f64>,
     /// The spoofer's report, when there was one.
     spoofer: Option<Value>,
+    /// `hippo3d map` of the map file, when the row wrote one (`MAP` in its arguments).
+    map: Option<Value>,
 }
 
 fn f(v: &Value, key: &str) -> f64 {
@@ -168,6 +170,7 @@ fn run_row(row: &Row, dir: &Path) -> Outcome {
             .iter()
             .map(|a| match *a {
                 "CAMERA" => format!("dir:{frames_text}"),
+                "MAP" => dir.join("map.h3m").display().to_string(),
                 "WL" => wl.expect("the vehicle serves no Water Linked DVL").to_string(),
                 other => other.to_string(),
             })
@@ -245,7 +248,8 @@ fn run_row(row: &Row, dir: &Path) -> Outcome {
     let companion: Value = serde_json::from_slice(&stdout)
         .unwrap_or_else(|e| panic!("hippo3d run printed no JSON summary ({e}):\n{tail}"));
     let log = common::dive_log_summary(&mcap);
-    Outcome { vehicle, companion, log, stderr, stopped_in_s, spoofer }
+    let map = row.run_args.contains(&"MAP").then(|| common::dive_log_summary(&dir.join("map.h3m")));
+    Outcome { vehicle, companion, log, stderr, stopped_in_s, spoofer, map }
 }
 
 /// What every row must hold, whatever its faults.
@@ -389,14 +393,13 @@ fn rows() -> Vec<Row> {
             },
         },
         Row {
-            // SIGTERM 9 s into a session writing its dive log. (Maps files, when they exist, must be written whole
-            // on this path too.)
+            // SIGTERM 9 s into a session writing its dive log and, at the end, its map: both are written whole.
             name: "d_sigterm_while_writing_the_dive_log",
             scenario: "short",
             vehicle_s: 13.0,
             topology: Topology::VehicleListens { vehicle: "udpin:127.0.0.1:0", companion: "udpout" },
             vehicle_args: &[],
-            run_args: &[],
+            run_args: &["--map-out", "MAP"],
             stop: Stop::Sigterm { after_s: 9.0 },
             check: |o| {
                 let (v, c) = (&o.vehicle, &o.companion);
@@ -411,6 +414,11 @@ fn rows() -> Vec<Row> {
                 assert!(f(&c["companion"], "estimates") > 100.0, "{c}");
                 assert!(f(v, "last_estimate_s") < 10.0, "estimates after the stop: {v}");
                 assert!(o.log["topics"]["/hippo3d/pose"]["messages"].as_u64().unwrap() > 100, "{}", o.log);
+                // The map file reads back: the experiences of the session, one dive.
+                let map = o.map.as_ref().expect("the map was written");
+                assert!(map["experiences"].as_u64().unwrap() >= 1, "{map}");
+                assert_eq!(map["dives"].as_array().unwrap().len(), 1, "{map}");
+                assert_eq!(map["experiences"], c["experiences"], "{map}");
             },
         },
         Row {

@@ -241,3 +241,46 @@ fn write_seed_corpus() {
     faults.extend([op(0, 31)]); // shutdown
     write("companion", "faults", &faults);
 }
+
+/// The map-file seeds: a small map whole, its body for the wrapping mode (first byte odd), and a cut header.
+/// `cargo test --release -p hippo3d --test fuzz_corpus -- --ignored write_map_file_seeds`.
+#[test]
+#[ignore]
+fn write_map_file_seeds() {
+    use hippo3d::core::{BodyMotion, Hippo3d, OdometryInput, Params, ViewInput};
+    use hippo3d::io::map_file::MapFile;
+    use hippo3d::vision::frontend::SavedTemplate;
+    use nalgebra::{UnitQuaternion, Vector3};
+    let params = Params::from_toml_str("[pose_cells]\nn_x = 9\nn_y = 9\nn_z = 3\nn_yaw = 12\n").unwrap();
+    let mut slam = Hippo3d::new(params).unwrap();
+    for i in 0..300u64 {
+        let t_us = 1_000_000 + i * 100_000;
+        if i % 5 == 0 {
+            slam.add_view(ViewInput { t_us, template: (i / 5) % 12, score: 1.0 }).unwrap();
+        }
+        let input = OdometryInput {
+            t_us,
+            motion: BodyMotion::Velocity(Vector3::new(0.5, 0.0, 0.0)),
+            ned_from_body: UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05 * i as f64),
+            depth_m: Some(4.0),
+            bridged_s: 0.0,
+            lost_s: 0.0,
+        };
+        slam.step(&input).unwrap();
+    }
+    let templates = (0..slam.view_cells().len() as u64)
+        .map(|t| SavedTemplate { t_us: t, histogram: Default::default(), geometry: Default::default() })
+        .collect();
+    let map = MapFile {
+        vocabulary_sha256: "0".repeat(64),
+        detector: hippo3d::vision::Detector::Sift,
+        dives: Vec::new(),
+        slam,
+        templates,
+    };
+    let bytes = map.to_bytes().unwrap();
+    MapFile::from_bytes(&bytes, "seed").unwrap();
+    write("map_file", "small", &bytes);
+    write("map_file", "small_body", &[&[1u8][..], &postcard::to_stdvec(&map).unwrap()].concat());
+    write("map_file", "cut_header", &bytes[..20]);
+}

@@ -29,13 +29,68 @@ pub const SIGNING_KEY: [u8; 32] = *b"hippo3d fuzz signing key 32 byte";
 pub type Harness = fn(&[u8]);
 
 /// The fuzz targets, by name: the folders of `fuzz/corpus/` and `fuzz/regressions/`.
-pub const TARGETS: [(&str, Harness); 5] = [
+pub const TARGETS: [(&str, Harness); 6] = [
     ("frame_splitter", frame_splitter),
     ("tlog", tlog),
     ("water_linked", water_linked),
     ("params", params),
     ("companion", companion),
+    ("map_file", map_file),
 ];
+
+// ---------------------------------------------------------------------------------------------------------------
+// Map files
+
+/// A map file (`--map-in`): whatever the bytes, a clear error or a map that holds together, re-encodes to itself,
+/// and navigates a new dive with finite output. When the first byte is odd, the rest is taken as the body and
+/// wrapped in a valid header (compressed, length, checksum), so that the fuzzer reaches the decoder and the
+/// state's checks rather than stopping at the checksum.
+pub fn map_file(data: &[u8]) {
+    use crate::io::map_file::{MapFile, FORMAT_VERSION, MAGIC};
+    let wrapped;
+    let bytes = match data.split_first() {
+        Some((first, body)) if first % 2 == 1 => {
+            let compressed = zstd::bulk::compress(body, 1).expect("zstd compresses anything");
+            let mut file = MAGIC.to_vec();
+            file.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+            file.extend_from_slice(&(compressed.len() as u64).to_le_bytes());
+            file.extend_from_slice(&crc32fast::hash(&compressed).to_le_bytes());
+            file.extend_from_slice(&compressed);
+            wrapped = file;
+            &wrapped[..]
+        }
+        _ => data,
+    };
+    let map = match MapFile::from_bytes(bytes, "fuzz") {
+        Ok(map) => map,
+        Err(e) => {
+            assert!(!e.to_string().is_empty(), "an error without a message");
+            return;
+        }
+    };
+    let again = MapFile::from_bytes(&map.to_bytes().expect("a loaded map encodes"), "again").expect("re-reads");
+    assert_eq!(again, map, "a map re-encodes to itself");
+    let params = map.slam.params().clone();
+    let Ok((mut slam, _)) = map.into_new_dive("fuzz", &params, None) else { return };
+    for i in 0..50u64 {
+        let input = crate::core::OdometryInput {
+            t_us: 1_000_000 + i * 100_000,
+            motion: crate::core::BodyMotion::Velocity(Vector3::new(0.4, 0.0, 0.0)),
+            ned_from_body: UnitQuaternion::from_euler_angles(0.0, 0.0, 0.01 * i as f64),
+            depth_m: Some(5.0),
+            bridged_s: 0.0,
+            lost_s: 0.0,
+        };
+        if i % 3 == 0 {
+            let _ = slam.add_view(ViewInput { t_us: input.t_us, template: i % 7, score: 1.0 });
+        }
+        if let Ok(out) = slam.step(&input) {
+            let p = out.map_from_body;
+            let finite = p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite());
+            assert!(finite && out.position_sigma_m.is_finite(), "a loaded map gave a non-finite pose: {out:?}");
+        }
+    }
+}
 
 // ---------------------------------------------------------------------------------------------------------------
 // The MAVLink frame splitter
