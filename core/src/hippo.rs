@@ -205,6 +205,10 @@ pub struct Hippo3d {
     /// While the vehicle is not yet found on a map from an earlier dive: the recognitions so far.
     #[serde(default)]
     relocalisation: Option<Relocalisation>,
+    /// The depth at the map's origin (its first sample), metres: the map's z is depth below it, so a later dive's
+    /// depth sensor places it on the map's z directly.
+    #[serde(default)]
+    depth_datum_m: Option<f64>,
 }
 
 fn yes() -> bool {
@@ -270,6 +274,7 @@ impl Hippo3d {
             last_view_us: None,
             last_view_t_us: None,
             relocalisation: None,
+            depth_datum_m: None,
             params,
         })
     }
@@ -542,6 +547,7 @@ impl Hippo3d {
         self.pose_cells.reset(centre);
         let centre = self.pose_cells.decode();
         let odom_now = level_pose(Vector3::zeros(), yaw_now);
+        self.depth_datum_m = input.depth_m;
         self.map = Some(ExperienceMap::new(
             &self.params.experience_map,
             self.pose_cells.dims(),
@@ -640,7 +646,11 @@ impl Hippo3d {
         search.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
         let fix = if added { best_fix(&search.recognitions, &r) } else { None };
         let mut events = Vec::new();
-        if let Some(fix) = fix {
+        if let Some(mut fix) = fix {
+            // Depth is absolute: the map's z is the depth below its datum, whatever the views say.
+            if let (Some(datum), Some(depth)) = (self.depth_datum_m, input.depth_m) {
+                fix.offset.z = depth - datum - state.position.z;
+            }
             let yaw_now = yaw_of(&input.ned_from_body);
             let map = self.map.as_mut().expect("a map is loaded while seeking a fix");
             let found = level_pose(state.position + fix.offset, yaw_now);
@@ -745,6 +755,9 @@ impl Hippo3d {
             }
             (Some(_), None) if self.relocalisation.is_some() => {}
             _ => return inconsistent("the experience map and the odometry start together"),
+        }
+        if self.depth_datum_m.is_some_and(|d| !d.is_finite()) {
+            return inconsistent("the map's depth datum is not finite");
         }
         if let Some(search) = &self.relocalisation {
             let n_experiences = self.map.as_ref().map_or(0, |m| m.experiences().len());

@@ -140,7 +140,11 @@ pub fn run_site(
     let truth = site_truth(&second_dir, start2)?;
     let score = |label: &str, poses: Vec<TimedPose>| eval::evaluate(label, &truth, &poses, 0.05, 10.0);
     let dr = score("dead reckoning", shifted(&alone_out.dead_reckoning, start2))?;
-    let with_map = score("with the map", shifted(&on_map_out.published, start1))?;
+    // Before the fix the estimate is in the provisional frame, dive 2's odometry from its start: scored, as dead
+    // reckoning is, with the perfect initial fix; from the fix on, in dive 1's map frame.
+    let fixed_at = on_map_out.relocalised.map_or(u64::MAX, |(t, _)| t);
+    let (before, after): (Vec<Stamped>, Vec<Stamped>) = on_map_out.published.iter().partition(|(t, _)| *t < fixed_at);
+    let with_map = score("with the map", [shifted(&before, start2), shifted(&after, start1)].concat())?;
     let without_map = score("without the map", shifted(&alone_out.published, start2))?;
     let report = on_map.map.clone().unwrap_or_default();
     let written = first.map.clone().unwrap_or_default();
@@ -183,7 +187,7 @@ pub fn run(
 ) -> Result<MultiDiveResult> {
     let mut runs = Vec::new();
     for (name, start) in SITES.iter().filter(|(n, _)| only.is_empty() || only.iter().any(|o| o == n)) {
-        let run = run_site(params, scenarios_dir, dives, name, seed, *start).with_context(|| format!("{name}"))?;
+        let run = run_site(params, scenarios_dir, dives, name, seed, *start).with_context(|| name.to_string())?;
         eprintln!("{}", run_line(&run));
         runs.push(run);
     }

@@ -41,6 +41,8 @@ impl ViewObservation {
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Geometry {
     points: Vec<[f32; 2]>,
+    /// As one byte string (a map file reads it in one copy, not byte by byte).
+    #[serde(with = "serde_bytes")]
     compact: Vec<u8>,
     bytes_per: usize,
 }
@@ -58,6 +60,11 @@ impl Geometry {
         let points = order.iter().map(|&i| descriptors.keypoints[i].0).collect();
         let compact =
             order.iter().flat_map(|&i| &descriptors.compact[i * bytes_per..(i + 1) * bytes_per]).copied().collect();
+        Self { points, compact, bytes_per }
+    }
+
+    /// Keypoint positions (pixels) and their compact descriptors, `bytes_per` bytes each (a saved template).
+    pub fn from_parts(points: Vec<[f32; 2]>, compact: Vec<u8>, bytes_per: usize) -> Self {
         Self { points, compact, bytes_per }
     }
 
