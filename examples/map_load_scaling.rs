@@ -51,7 +51,8 @@ fn survey(experiences: usize) -> (Hippo3d, Vec<SavedTemplate>) {
 /// clipping) at random image positions, and a 300-word L2-normalised histogram.
 fn synthetic_template(rng: &mut impl Rng, t_us: u64) -> SavedTemplate {
     let keypoints = hippo3d::vision::VisionParams::default().verify_keypoints;
-    let points: Vec<[f32; 2]> = (0..keypoints).map(|_| [rng.gen_range(0.0..640.0), rng.gen_range(0.0..480.0)]).collect();
+    let points: Vec<[f32; 2]> =
+        (0..keypoints).map(|_| [rng.gen_range(0.0..640.0), rng.gen_range(0.0..480.0)]).collect();
     let compact: Vec<u8> = (0..keypoints * 128).map(|_| rng.gen_range(0..160u8)).collect();
     let mut words: Vec<u32> = (0..300).map(|_| rng.gen_range(0..10_000)).collect();
     words.sort_unstable();

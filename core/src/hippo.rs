@@ -229,6 +229,9 @@ struct Recognition {
     view_cell: usize,
     /// Odometry path length when it was seen, metres.
     path_m: f64,
+    /// Odometry position when it was seen, NED metres.
+    #[serde(default)]
+    at: Vector3<f64>,
     offsets: Vec<(usize, Vector3<f64>)>,
 }
 
@@ -639,7 +642,8 @@ impl Hippo3d {
                 .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
                 .collect();
             if !offsets.is_empty() {
-                search.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, offsets });
+                let at = state.position;
+                search.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, at, offsets });
                 added = true;
             }
         }
@@ -824,7 +828,8 @@ fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParam
         if agreeing.len() < r.fix_recognitions || views.len() < r.fix_distinct_views {
             continue;
         }
-        let offset = agreeing.iter().sum::<Vector3<f64>>() / agreeing.len() as f64;
+        let offset = centred_offset(recognitions, proposed, newest.path_m, r)
+            .unwrap_or_else(|| agreeing.iter().sum::<Vector3<f64>>() / agreeing.len() as f64);
         let spread_m =
             (agreeing.iter().map(|o| (o - offset).norm_squared()).sum::<f64>() / agreeing.len() as f64).sqrt();
         let fix = Fix { experience, offset, recognitions: agreeing.len(), spread_m };
@@ -836,4 +841,42 @@ fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParam
         }
     }
     best
+}
+
+/// The offset that places the agreeing recognitions on the map without the bias of a single view: a view is
+/// recognised from some way before the place where it was learned to some way after it, so for each view cell the
+/// centre of the mapped experiences that agree with `proposed` is matched with the centre of the odometry positions
+/// where that view was recognised, and the cells' offsets are averaged. `None` when no recognition agrees.
+fn centred_offset(
+    recognitions: &[Recognition],
+    proposed: Vector3<f64>,
+    newest_path_m: f64,
+    r: &crate::params::RelocalisationParams,
+) -> Option<Vector3<f64>> {
+    // view cell → (Σ experience positions, experiences, Σ recognition positions, recognitions)
+    let mut cells: std::collections::BTreeMap<usize, (Vector3<f64>, Vec<usize>, Vector3<f64>, usize)> =
+        std::collections::BTreeMap::new();
+    for x in recognitions {
+        let tolerance = r.fix_tolerance_m + r.fix_tolerance_per_metre * (newest_path_m - x.path_m).abs();
+        let agreeing: Vec<&(usize, Vector3<f64>)> =
+            x.offsets.iter().filter(|(_, o)| (o - proposed).norm() <= tolerance).collect();
+        if agreeing.is_empty() {
+            continue;
+        }
+        let cell = cells.entry(x.view_cell).or_insert((Vector3::zeros(), Vec::new(), Vector3::zeros(), 0));
+        for &&(e, o) in &agreeing {
+            if !cell.1.contains(&e) {
+                cell.1.push(e);
+                cell.0 += o + x.at; // the experience's map position
+            }
+        }
+        cell.2 += x.at;
+        cell.3 += 1;
+    }
+    if cells.is_empty() {
+        return None;
+    }
+    let sum: Vector3<f64> =
+        cells.values().map(|(e_sum, es, x_sum, n)| e_sum / es.len() as f64 - x_sum / *n as f64).sum();
+    Some(sum / cells.len() as f64)
 }
