@@ -21,6 +21,8 @@ fn default_toml_equals_the_defaults_in_code() {
     let companion = file.remove("companion").expect("a [companion] section");
     let vision = file.remove("vision").expect("a [vision] section");
     let log = file.remove("log").expect("a [log] section");
+    let map = file.remove("map").expect("a [map] section");
+    assert_eq!(map, toml::Value::try_from(hippo3d::companion::MapParams::default()).unwrap());
     assert_eq!(log, toml::Value::try_from(hippo3d::io::dive_log::LogParams::default()).unwrap());
     assert_eq!(vision, toml::Value::try_from(hippo3d::vision::VisionParams::default()).unwrap());
     assert_eq!(toml::Value::Table(file), toml::Value::try_from(Params::default()).unwrap());

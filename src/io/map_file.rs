@@ -174,7 +174,7 @@ impl MapFile {
         let (length, crc) = (word(16, 8), word(24, 4) as u32);
         let body = &bytes[HEADER_BYTES..];
         if (body.len() as u64) < length {
-            let expected = HEADER_BYTES as u64 + length;
+            let expected = (HEADER_BYTES as u64).saturating_add(length);
             return Err(MapFileError::Truncated { path: path.into(), expected, found: bytes.len() as u64 });
         }
         let body = &body[..length as usize];
