@@ -394,23 +394,24 @@ impl Hippo3d {
         };
         let dyaw = wrapped_delta(yaw_now, yaw_of(&prev.ned_from_body), std::f64::consts::TAU);
         let position = prev.position + Vector3::new(step_ned.x, step_ned.y, down);
+        let motion = PoseCellMotion {
+            heading_frame_xy_m: [forward, right],
+            down_m: down,
+            dyaw_rad: dyaw,
+            attitude_yaw_rad: yaw_now,
+        };
+        let mut state = OdometryState {
+            t_us: input.t_us,
+            ned_from_body: input.ned_from_body,
+            depth_m: input.depth_m,
+            position,
+            odom_at_experience: prev.odom_at_experience,
+            sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
+            closure_t_us: prev.closure_t_us,
+            path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+        };
         if self.relocalisation.is_some() {
-            let state = OdometryState {
-                t_us: input.t_us,
-                ned_from_body: input.ned_from_body,
-                depth_m: input.depth_m,
-                position,
-                odom_at_experience: prev.odom_at_experience,
-                sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
-                closure_t_us: prev.closure_t_us,
-                path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
-            };
-            self.pose_cells.step(&PoseCellMotion {
-                heading_frame_xy_m: [forward, right],
-                down_m: down,
-                dyaw_rad: dyaw,
-                attitude_yaw_rad: yaw_now,
-            });
+            self.pose_cells.step(&motion);
             return Ok(self.seek_fix(state, input));
         }
 
@@ -442,26 +443,11 @@ impl Hippo3d {
         }
 
         // Pose cells.
-        self.pose_cells.step(&PoseCellMotion {
-            heading_frame_xy_m: [forward, right],
-            down_m: down,
-            dyaw_rad: dyaw,
-            attitude_yaw_rad: yaw_now,
-        });
+        self.pose_cells.step(&motion);
         let centre = self.pose_cells.decode();
 
         // Experience map.
         let odom_now = level_pose(position, yaw_now);
-        let mut state = OdometryState {
-            t_us: input.t_us,
-            ned_from_body: input.ned_from_body,
-            depth_m: input.depth_m,
-            position,
-            odom_at_experience: prev.odom_at_experience,
-            sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
-            closure_t_us: prev.closure_t_us,
-            path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
-        };
         let u = &self.params.uncertainty;
         let gate = ClosureGate {
             path_m: state.path_m,
@@ -519,27 +505,6 @@ impl Hippo3d {
 
     /// The first sample: the map origin, the anchor experience and the packet's yaw.
     fn start(&mut self, input: &OdometryInput, yaw_now: f64) -> StepOutput {
-        if self.relocalisation.is_some() {
-            let pc = &self.params.pose_cells;
-            let centre = CellCoord {
-                x: (pc.n_x / 2) as f64,
-                y: (pc.n_y / 2) as f64,
-                z: (pc.n_z / 2) as f64,
-                yaw: (yaw_now / std::f64::consts::TAU * pc.n_yaw as f64).rem_euclid(pc.n_yaw as f64),
-            };
-            self.pose_cells.reset(centre);
-            let state = OdometryState {
-                t_us: input.t_us,
-                ned_from_body: input.ned_from_body,
-                depth_m: input.depth_m,
-                position: Vector3::zeros(),
-                odom_at_experience: level_pose(Vector3::zeros(), yaw_now),
-                sigma_growth_m: 0.0,
-                closure_t_us: input.t_us,
-                path_m: 0.0,
-            };
-            return self.seek_fix(state, input);
-        }
         let pc = &self.params.pose_cells;
         let centre = CellCoord {
             x: (pc.n_x / 2) as f64,
@@ -547,19 +512,9 @@ impl Hippo3d {
             z: (pc.n_z / 2) as f64,
             yaw: (yaw_now / std::f64::consts::TAU * pc.n_yaw as f64).rem_euclid(pc.n_yaw as f64),
         };
+        let cell_size = [pc.cell_size_xy_m, pc.cell_size_z_m, std::f64::consts::TAU / pc.n_yaw as f64];
         self.pose_cells.reset(centre);
-        let centre = self.pose_cells.decode();
         let odom_now = level_pose(Vector3::zeros(), yaw_now);
-        self.depth_datum_m = input.depth_m;
-        self.map = Some(ExperienceMap::new(
-            &self.params.experience_map,
-            self.pose_cells.dims(),
-            [pc.cell_size_xy_m, pc.cell_size_z_m, std::f64::consts::TAU / pc.n_yaw as f64],
-            odom_now,
-            centre,
-            self.active_view,
-            input.t_us,
-        ));
         let state = OdometryState {
             t_us: input.t_us,
             ned_from_body: input.ned_from_body,
@@ -570,6 +525,21 @@ impl Hippo3d {
             closure_t_us: input.t_us,
             path_m: 0.0,
         };
+        if self.relocalisation.is_some() {
+            // A new dive on a loaded map: the map stays, the vehicle is found on it later.
+            return self.seek_fix(state, input);
+        }
+        let centre = self.pose_cells.decode();
+        self.depth_datum_m = input.depth_m;
+        self.map = Some(ExperienceMap::new(
+            &self.params.experience_map,
+            self.pose_cells.dims(),
+            cell_size,
+            odom_now,
+            centre,
+            self.active_view,
+            input.t_us,
+        ));
         let output = self.publish(
             &state,
             input,
@@ -793,7 +763,8 @@ impl Hippo3d {
 struct Fix {
     /// The newest recognition's experience.
     experience: usize,
-    /// Map position − odometry position, NED metres: the mean of the agreeing offsets.
+    /// Map position − odometry position, NED metres: the agreeing offsets centred per view cell
+    /// ([`centred_offset`]), z then from the depth datum.
     offset: Vector3<f64>,
     /// Recognitions that agree (the newest included).
     recognitions: usize,
