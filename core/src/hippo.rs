@@ -824,9 +824,15 @@ fn centred_offset(
     newest_path_m: f64,
     r: &crate::params::RelocalisationParams,
 ) -> Option<Vector3<f64>> {
-    // view cell → (Σ experience positions, experiences, Σ recognition positions, recognitions)
-    let mut cells: std::collections::BTreeMap<usize, (Vector3<f64>, Vec<usize>, Vector3<f64>, usize)> =
-        std::collections::BTreeMap::new();
+    /// One view cell's agreeing experiences and the positions where it was recognised.
+    #[derive(Default)]
+    struct Cell {
+        experience_sum: Vector3<f64>,
+        experiences: Vec<usize>,
+        recognised_sum: Vector3<f64>,
+        recognitions: usize,
+    }
+    let mut cells: std::collections::BTreeMap<usize, Cell> = std::collections::BTreeMap::new();
     for x in recognitions {
         let tolerance = r.fix_tolerance_m + r.fix_tolerance_per_metre * (newest_path_m - x.path_m).abs();
         let agreeing: Vec<&(usize, Vector3<f64>)> =
@@ -834,20 +840,22 @@ fn centred_offset(
         if agreeing.is_empty() {
             continue;
         }
-        let cell = cells.entry(x.view_cell).or_insert((Vector3::zeros(), Vec::new(), Vector3::zeros(), 0));
+        let cell = cells.entry(x.view_cell).or_default();
         for &&(e, o) in &agreeing {
-            if !cell.1.contains(&e) {
-                cell.1.push(e);
-                cell.0 += o + x.at; // the experience's map position
+            if !cell.experiences.contains(&e) {
+                cell.experiences.push(e);
+                cell.experience_sum += o + x.at; // the experience's map position
             }
         }
-        cell.2 += x.at;
-        cell.3 += 1;
+        cell.recognised_sum += x.at;
+        cell.recognitions += 1;
     }
     if cells.is_empty() {
         return None;
     }
-    let sum: Vector3<f64> =
-        cells.values().map(|(e_sum, es, x_sum, n)| e_sum / es.len() as f64 - x_sum / *n as f64).sum();
+    let sum: Vector3<f64> = cells
+        .values()
+        .map(|c| c.experience_sum / c.experiences.len() as f64 - c.recognised_sum / c.recognitions as f64)
+        .sum();
     Some(sum / cells.len() as f64)
 }
