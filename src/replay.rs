@@ -311,6 +311,39 @@ pub fn load_map(
     }
 }
 
+/// What a session starts with: the vision front end (for the camera, and for a map's templates even without one),
+/// the dives that built the loaded map, and the report so far.
+pub struct MapSession {
+    /// The front end, when there is a camera or a map.
+    pub front: Option<ViewFrontEnd>,
+    /// The dives of the loaded map (none without one).
+    pub earlier_dives: Vec<DiveRecord>,
+    /// What became of the maps so far.
+    pub report: MapReport,
+}
+
+/// Makes the vision front end when `camera` or a map needs it, and puts `companion` on the `--map-in` map.
+pub fn open_maps(
+    options: &MapOptions,
+    params: &ProgramParams,
+    camera: bool,
+    companion: &mut Companion,
+) -> Result<MapSession> {
+    let mut front = match camera || options.any() {
+        true => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
+        false => None,
+    };
+    let mut report = MapReport::default();
+    let earlier_dives = match load_map(options, params, front.as_mut(), &mut report)? {
+        Some(loaded) => {
+            companion.load_map(loaded.slam, params.map.clone());
+            loaded.dives
+        }
+        None => Vec::new(),
+    };
+    Ok(MapSession { front, earlier_dives, report })
+}
+
 /// Writes the map of this dive (the loaded one grown by it) to `--map-out`, whole (a temporary file, then rename).
 pub fn save_map(
     options: &MapOptions,
@@ -380,18 +413,8 @@ pub fn replay(
         Some(dir) => list_frames(dir).with_context(|| format!("camera frames in {}", dir.display()))?,
         None => Vec::new(),
     };
-    let mut front = match options.frames.is_some() || options.maps.any() {
-        true => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
-        false => None,
-    };
-    let mut map_report = MapReport::default();
-    let earlier_dives = match load_map(&options.maps, params, front.as_mut(), &mut map_report)? {
-        Some(loaded) => {
-            companion.load_map(loaded.slam, params.map.clone());
-            loaded.dives
-        }
-        None => Vec::new(),
-    };
+    let MapSession { mut front, earlier_dives, report: mut map_report } =
+        open_maps(&options.maps, params, options.frames.is_some(), &mut companion)?;
     summary.frames = frames.len();
     let mut next_frame = 0;
     let mut vision_s = 0.0;

@@ -22,7 +22,7 @@ use crate::io::frames::{encode_v2_signed, FrameSplitter, Signing};
 use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
 use crate::io::map_file::DiveRecord;
 use crate::io::water_linked::{DvlReader, DvlReport};
-use crate::replay::{load_map, save_map, MapOptions, MapReport};
+use crate::replay::{open_maps, save_map, MapOptions, MapReport, MapSession};
 use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
 
 /// How to run.
@@ -212,19 +212,8 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
     let mut companion =
         Companion::new(params.slam.clone(), params.inputs.clone(), params.companion.clone(), options.companion.clone())
             .context("parameters")?;
-    // The vision front end: for the camera, and for the map's templates (kept even without a camera).
-    let mut front = match options.camera.is_some() || options.maps.any() {
-        true => Some(ViewFrontEnd::from_params(&params.vision).context("vision front end")?),
-        false => None,
-    };
-    let mut map_report = MapReport::default();
-    let earlier_dives = match load_map(&options.maps, params, front.as_mut(), &mut map_report)? {
-        Some(loaded) => {
-            companion.load_map(loaded.slam, params.map.clone());
-            loaded.dives
-        }
-        None => Vec::new(),
-    };
+    let MapSession { mut front, earlier_dives, report: mut map_report } =
+        open_maps(&options.maps, params, options.camera.is_some(), &mut companion)?;
     let (dvl_tx, mut dvl_rx) = mpsc::channel::<(u64, DvlMessage)>(64);
     if let Some(addr) = options.wl_dvl.clone() {
         tokio::spawn(wl_dvl_task(addr, dvl_tx, clock));

@@ -268,19 +268,24 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
     })
 }
 
-fn summarise(runs: &[&DiveRun]) -> RatioSummary {
-    let mut ratios: Vec<f64> = runs.iter().map(|r| r.ratio).collect();
+/// The median and the largest of `ratios` (NaN for none).
+pub(crate) fn median_and_worst(mut ratios: Vec<f64>) -> (f64, f64) {
     ratios.sort_by(f64::total_cmp);
     let median = match ratios.len() {
         0 => f64::NAN,
         n if n % 2 == 1 => ratios[n / 2],
         n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
     };
+    (median, ratios.last().copied().unwrap_or(f64::NAN))
+}
+
+fn summarise(runs: &[&DiveRun]) -> RatioSummary {
+    let (median, worst) = median_and_worst(runs.iter().map(|r| r.ratio).collect());
     let losses: Vec<&LockLoss> = runs.iter().flat_map(|r| &r.lock_losses).collect();
     RatioSummary {
         dives: runs.len(),
         median_ratio: median,
-        worst_ratio: ratios.last().copied().unwrap_or(f64::NAN),
+        worst_ratio: worst,
         false_closures: runs.iter().map(|r| r.false_closures).sum(),
         lock_losses: losses.len(),
         recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),

@@ -14,7 +14,7 @@ use serde::Serialize;
 use crate::config::ProgramParams;
 use crate::io::tum::{self, Stamped, TimedPose};
 use crate::replay::{self, MapOptions, ReplayOptions};
-use crate::tools::bench_dives::ensure_dive_from;
+use crate::tools::bench_dives::{ensure_dive_from, median_and_worst};
 use crate::tools::eval;
 
 /// The sites: scenario, and the waypoint dive 2 starts at.
@@ -191,14 +191,8 @@ pub fn run(
         eprintln!("{}", run_line(&run));
         runs.push(run);
     }
-    let mut ratios: Vec<f64> = runs.iter().map(|r| r.with_map_ratio).collect();
-    ratios.sort_by(f64::total_cmp);
-    let median_ratio = match ratios.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => ratios[n / 2],
-        n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
-    };
-    Ok(MultiDiveResult { worst_ratio: ratios.last().copied().unwrap_or(f64::NAN), median_ratio, runs })
+    let (median_ratio, worst_ratio) = median_and_worst(runs.iter().map(|r| r.with_map_ratio).collect());
+    Ok(MultiDiveResult { worst_ratio, median_ratio, runs })
 }
 
 fn run_line(r: &SiteRun) -> String {
