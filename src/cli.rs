@@ -377,12 +377,18 @@ pub struct PlaceRecognitionArgs {
 /// The paper's Case Study One: template-id views with wrong templates, noisy odometry, known truth.
 #[derive(Args)]
 pub struct CaseStudyOneArgs {
-    /// Seeds: N (1..=N), A-B, or a,b,c.
-    #[arg(long, default_value = "1-10")]
-    pub seeds: String,
-    /// Probability R that a view is replaced by a wrong template drawn uniformly.
+    /// Seeds: N (1..=N), A-B, or a,b,c (default: the development seeds 1-10, or with --held-out 11-40).
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// Run the held-out seeds 11-40 (README); other seeds are refused with it, and these without it.
+    #[arg(long)]
+    pub held_out: bool,
+    /// Probability R that a view is replaced by a wrong template.
     #[arg(long, default_value_t = 0.2)]
     pub wrong_template_rate: f64,
+    /// Variants: all, or a list of paper (the file), gyro-bias, per-visit, uniform, perfect.
+    #[arg(long, default_value = "paper")]
+    pub variants: String,
     /// The benchmark's parameter file ([scenario] and [slam]).
     #[arg(long, default_value = "params/case-study-one.toml")]
     pub params: PathBuf,

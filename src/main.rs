@@ -57,9 +57,15 @@ fn main() -> Result<()> {
             let result = soak::run(&params, &a.scenario, &a.dive, a.hours)?;
             print(a.json, &result, || result.text())
         }
-        Command::Bench { bench: Bench::CaseStudyOne(a) } => {
-            case_study_one::bench(&a.seeds, a.wrong_template_rate, &a.params, a.json, a.plot.as_deref())
-        }
+        Command::Bench { bench: Bench::CaseStudyOne(a) } => case_study_one::bench(&case_study_one::BenchOptions {
+            seeds: a.seeds.as_deref(),
+            held_out: a.held_out,
+            r: a.wrong_template_rate,
+            variants: &a.variants,
+            params: &a.params,
+            json: a.json,
+            plot: a.plot.as_deref(),
+        }),
     }
 }
 

@@ -41,6 +41,8 @@ fn case_study_one_json_has_the_documented_fields() {
             "ratio",
             "dr_final_error_m",
             "map_final_error_m",
+            "final_map_rmse_m",
+            "final_map_ratio",
             "loop_closures",
             "steps_per_s",
         ] {
@@ -49,6 +51,9 @@ fn case_study_one_json_has_the_documented_fields() {
     }
     assert_eq!(v["summary"]["runs"], 2);
     assert!(v["summary"]["median_ratio"].is_number());
+    assert!(v["summary"]["median_final_map_ratio"].is_number());
+    assert_eq!(v["summary"]["variant"], "paper");
+    assert_eq!(v["variants"].as_array().unwrap().len(), 1, "one variant unless --variants asks for more");
 }
 
 #[test]
@@ -79,6 +84,9 @@ fn bad_arguments_and_files_get_clear_errors() {
     for (args, expect) in [
         (vec!["--seeds", "x-y"], "seeds"),
         (vec!["--wrong-template-rate", "1.5"], "wrong-template-rate"),
+        (vec!["--seeds", "12"], "held out"),
+        (vec!["--held-out", "--seeds", "3"], "held-out range"),
+        (vec!["--variants", "paper,gyro"], "gyro-bias"),
         (vec!["--params", "/nonexistent/params.toml"], "cannot read"),
         (vec!["--params", bad.to_str().unwrap()], "pose_cells.n_x"),
         (vec!["--params", unknown.to_str().unwrap()], "lapz"),

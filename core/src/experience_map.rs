@@ -48,15 +48,22 @@ pub struct Experience {
     pub(crate) links_in: Vec<usize>,
 }
 
-/// How far a loop closure may move the estimate: `sigmas` × √(σ² + σ_e²), σ the estimate's position uncertainty now
-/// and σ_e the recognised experience's when it was made (its own drift from the truth), at least `sigmas` × `base_m`.
-/// A loss of odometry grows σ, so the right correction after it is allowed, and no larger one.
+/// What the map needs to know of the estimate to judge and place a loop closure: how uncertain it is now, and the
+/// gate. A closure is refused when the estimate is farther from the recognised experience than `sigmas` ×
+/// √(σ² + σ_view²) (σ the estimate's uncertainty relative to the map, grown since its last closure; σ_view
+/// `closure_view_sigma_m`: how far from its experience a view is recognised), at least `sigmas` × `base_m`; depth is
+/// left out when it is measured. A loss of odometry grows σ, so the right correction after it is allowed, and no
+/// larger one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClosureGate {
     /// Odometry path length now, metres.
     pub path_m: f64,
     /// One-sigma position uncertainty of the estimate now, metres.
     pub sigma_m: f64,
+    /// One-sigma yaw uncertainty of the estimate now, radians.
+    pub yaw_sigma_rad: f64,
+    /// Depth is measured (a pressure sensor), not integrated: a closure does not move the estimate's depth.
+    pub depth_measured: bool,
     /// σ floor, metres.
     pub base_m: f64,
     /// Allowed σ (0: no gate).
@@ -98,6 +105,9 @@ pub enum MapChange {
         to: usize,
         /// A new link was made (a loop closure); `None` when the two were already linked.
         new_link: Option<usize>,
+        /// Where the body now is relative to `to`, yaw-only: the estimate fused with the recognition
+        /// ([`ExperienceMap::update`]).
+        body_in_to: Isometry3<f64>,
     },
 }
 
@@ -252,8 +262,9 @@ impl ExperienceMap {
         self.current = id;
     }
 
-    /// The pose-cell centre at which the body is at `experience_from_body` from experience `id`: the inverse of
-    /// [`ExperienceMap::body_in_experience`], wrapped into the network.
+    /// The pose-cell centre at which the body is at `experience_from_body` from experience `id`, wrapped into the
+    /// network: the experience's centre plus the offset in cells, in the packet's axes (rotated by the experience's
+    /// pose-cell yaw; with a single yaw cell, by its map yaw).
     pub fn cell_of_body(&self, id: usize, experience_from_body: &Isometry3<f64>) -> CellCoord {
         let e = &self.experiences[id];
         let [xy, z, yaw_cell] = self.cell_size;
@@ -305,36 +316,17 @@ impl ExperienceMap {
         cell_distance(a, b, self.dims)
     }
 
-    /// The body's pose relative to experience `id` when the vehicle recognises it: the wrapped pose-cell offset of
-    /// `cell` from the experience's centre, in metres and radians, in the experience's frame. The offset is in the
-    /// packet's axes, so it is rotated into the experience by the experience's pose-cell yaw, not by its corrected map
-    /// yaw; with a single yaw cell the network holds no heading, the map yaw is used, and the heading stays
-    /// `body_yaw_rad`, the yaw published so far.
-    pub fn body_in_experience(&self, id: usize, cell: CellCoord, body_yaw_rad: f64) -> Isometry3<f64> {
-        let e = &self.experiences[id];
-        let [xy, z, yaw_cell] = self.cell_size;
-        let d_map = Vector3::new(
-            wrapped_delta(cell.x, e.cell.x, self.dims[0] as f64) * xy,
-            wrapped_delta(cell.y, e.cell.y, self.dims[1] as f64) * xy,
-            wrapped_delta(cell.z, e.cell.z, self.dims[2] as f64) * z,
-        );
-        // The offset is in the packet's axes: rotate it into the experience by the experience's pose-cell yaw (where
-        // the packet put its heading), not by its corrected map yaw.
-        let experience_yaw = yaw_of(&e.map_from_experience.rotation);
-        let frame_yaw = if self.dims[3] == 1 { experience_yaw } else { e.cell.yaw * yaw_cell };
-        let d_experience = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -frame_yaw) * d_map;
-        let dyaw = if self.dims[3] == 1 {
-            body_yaw_rad - experience_yaw
-        } else {
-            wrapped_delta(cell.yaw, e.cell.yaw, self.dims[3] as f64) * yaw_cell
-        };
-        level_pose(d_experience, dyaw)
-    }
-
     /// Applies the creation and loop-closure rules for the decoded centre `cell`, the active view cell `view` and
-    /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed. When the
-    /// current experience changes to an existing one, the new link places it where the pose cells say it is
-    /// relative to the body ([`ExperienceMap::body_in_experience`]).
+    /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed.
+    ///
+    /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
+    /// `match_threshold_cells`); where the body is relative to it comes from geometry the view injections cannot
+    /// bias. The estimate (the current experience composed with the odometry since it) is fused with what the
+    /// recognition says, that the body is at the recognised experience within `closure_view_sigma_m` and
+    /// `closure_view_sigma_yaw_rad`: the estimate's offset from the experience is scaled by
+    /// σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is measured), so
+    /// an uncertain estimate is pulled to the place and a certain one is hardly moved. That holds for every move to
+    /// an existing experience, along an existing link or not; a loop closure's new link carries the fused pose.
     pub fn update(
         &mut self,
         cell: CellCoord,
@@ -345,7 +337,7 @@ impl ExperienceMap {
     ) -> MapChange {
         self.path_m = gate.path_m;
         self.sigma_m = gate.sigma_m;
-        let body_yaw = yaw_of(&(self.experiences[self.current].map_from_experience * current_from_body).rotation);
+        let estimate = self.experiences[self.current].map_from_experience * current_from_body;
         let cur = &self.experiences[self.current];
         let d_current = self.cell_distance(cell, cur.cell);
         let view_changed = view != cur.view;
@@ -358,7 +350,7 @@ impl ExperienceMap {
             .into_iter()
             .flatten()
             .map(|&id| (id, self.cell_distance(cell, self.experiences[id].cell)))
-            .filter(|&(id, _)| self.closure_plausible(id, cell, current_from_body, body_yaw, &gate))
+            .filter(|&(id, _)| self.closure_plausible(id, &estimate, &gate))
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         match best {
             Some((id, d)) if d <= self.params.match_threshold_cells => {
@@ -366,19 +358,15 @@ impl ExperienceMap {
                     return MapChange::None;
                 }
                 let from = self.current;
-                let linked = self.experiences[from]
-                    .links_out
-                    .iter()
-                    .chain(&self.experiences[from].links_in)
-                    .any(|&l| self.links[l].from == id || self.links[l].to == id);
-                let new_link = if linked {
+                let seen = self.experiences[id].map_from_experience.inverse() * estimate;
+                let body_in_to = self.fuse_recognition(&seen, &gate);
+                let new_link = if self.linked(from, id) {
                     None
                 } else {
-                    let from_to = current_from_body * self.body_in_experience(id, cell, body_yaw).inverse();
-                    Some(self.close_loop(from, id, from_to, t_us))
+                    Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us))
                 };
                 self.current = id;
-                MapChange::Moved { from, to: id, new_link }
+                MapChange::Moved { from, to: id, new_link, body_in_to }
             }
             _ => {
                 let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us);
@@ -388,30 +376,44 @@ impl ExperienceMap {
         }
     }
 
+    /// Whether experiences `a` and `b` are joined by a link (either way).
+    fn linked(&self, a: usize, b: usize) -> bool {
+        let e = &self.experiences[a];
+        e.links_out.iter().chain(&e.links_in).any(|&l| self.links[l].from == b || self.links[l].to == b)
+    }
+
+    /// The body's pose in a recognised experience: the estimate's (`seen`, yaw-only) fused with the recognition's
+    /// "at the experience" (see [`ExperienceMap::update`]).
+    fn fuse_recognition(&self, seen: &Isometry3<f64>, gate: &ClosureGate) -> Isometry3<f64> {
+        let keep = |sigma: f64, view_sigma: f64| {
+            let (s2, v2) = (sigma * sigma, view_sigma * view_sigma);
+            if s2 + v2 > 0.0 {
+                v2 / (s2 + v2)
+            } else {
+                1.0
+            }
+        };
+        let w = keep(gate.sigma_m, self.params.closure_view_sigma_m);
+        let w_yaw = keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad);
+        let t = seen.translation.vector;
+        let w_z = if gate.depth_measured { 1.0 } else { w };
+        let yaw = w_yaw * yaw_of(&seen.rotation);
+        level_pose(Vector3::new(w * t.x, w * t.y, w_z * t.z), yaw)
+    }
+
     /// Whether re-using experience `id` is plausible: an experience already linked to the current one always is;
-    /// a new loop closure is when the estimate would move by no more than the gate allows.
-    fn closure_plausible(
-        &self,
-        id: usize,
-        cell: CellCoord,
-        current_from_body: &Isometry3<f64>,
-        body_yaw: f64,
-        gate: &ClosureGate,
-    ) -> bool {
-        let cur = &self.experiences[self.current];
-        let linked = id == self.current
-            || cur.links_out.iter().chain(&cur.links_in).any(|&l| self.links[l].from == id || self.links[l].to == id);
-        if linked {
+    /// a new loop closure is when the estimate is no farther from the experience than the gate allows.
+    fn closure_plausible(&self, id: usize, estimate: &Isometry3<f64>, gate: &ClosureGate) -> bool {
+        if id == self.current || self.linked(self.current, id) || gate.sigmas <= 0.0 {
             return true;
         }
-        let before = (cur.map_from_experience * current_from_body).translation.vector;
-        let after =
-            (self.experiences[id].map_from_experience * self.body_in_experience(id, cell, body_yaw)).translation.vector;
-        if gate.sigmas <= 0.0 {
-            return true;
+        let e = &self.experiences[id];
+        let mut apart = estimate.translation.vector - e.map_from_experience.translation.vector;
+        if gate.depth_measured {
+            apart.z = 0.0;
         }
-        let sigma = gate.sigma_m.hypot(self.experiences[id].sigma_m).max(gate.base_m);
-        (after - before).norm() <= gate.sigmas * sigma
+        let sigma = gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m);
+        apart.norm() <= gate.sigmas * sigma
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.

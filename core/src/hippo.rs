@@ -449,12 +449,16 @@ impl Hippo3d {
         // Experience map.
         let odom_now = level_pose(position, yaw_now);
         let u = &self.params.uncertainty;
+        let sigma_m = self.position_sigma(&state);
         let gate = ClosureGate {
             path_m: state.path_m,
-            sigma_m: self.position_sigma(&state),
+            sigma_m,
+            yaw_sigma_rad: self.yaw_sigma(&state, input.t_us),
+            depth_measured: input.depth_m.is_some(),
             base_m: u.base_m,
             sigmas: u.max_closure_sigmas,
         };
+        let view_sigma_m = self.params.experience_map.closure_view_sigma_m;
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
@@ -465,19 +469,19 @@ impl Hippo3d {
                 events.push(MapEvent::NewExperience { id, view: self.active_view });
                 events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
             }
-            MapChange::Moved { from, to, new_link } => {
-                // The body is where the pose cells put it relative to the recognised experience.
-                let body_in_experience = map.body_in_experience(to, centre, yaw_of(&published_before.rotation));
-                state.odom_at_experience = odom_now * body_in_experience.inverse();
+            MapChange::Moved { from, to, new_link, body_in_to } => {
+                state.odom_at_experience = odom_now * body_in_to.inverse();
+                // The fused estimate's σ: the estimate's and the recognition's combined.
+                let fused_m = (sigma_m * view_sigma_m) / sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE);
+                state.sigma_growth_m = (fused_m - u.base_m).max(0.0);
                 if new_link.is_some() {
                     events.push(MapEvent::NewLink { from, to });
-                    let after = map.experiences()[to].map_from_experience * body_in_experience;
+                    let after = map.experiences()[to].map_from_experience * body_in_to;
                     events.push(MapEvent::LoopClosure {
                         from,
                         to,
                         jump_m: (after.translation.vector - published_before.translation.vector).norm(),
                     });
-                    state.sigma_growth_m = 0.0;
                     state.closure_t_us = input.t_us;
                 }
             }
@@ -501,6 +505,13 @@ impl Hippo3d {
     fn position_sigma(&self, state: &OdometryState) -> f64 {
         let u = &self.params.uncertainty;
         (u.base_m + state.sigma_growth_m).min(u.max_m)
+    }
+
+    /// One-sigma yaw uncertainty at `t_us`: the floor plus the growth with time since the last loop closure, radians.
+    fn yaw_sigma(&self, state: &OdometryState, t_us: u64) -> f64 {
+        let u = &self.params.uncertainty;
+        let elapsed_s = t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
+        (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI)
     }
 
     /// The first sample: the map origin, the anchor experience and the packet's yaw.
@@ -572,10 +583,8 @@ impl Hippo3d {
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
         let map_from_body = Isometry3::from_parts(level.translation, level.rotation * tilt);
         let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
-        let u = &self.params.uncertainty;
-        let elapsed_s = input.t_us.saturating_sub(state.closure_t_us) as f64 * 1e-6;
         let position_sigma_m = self.position_sigma(state);
-        let yaw_sigma_rad = (u.yaw_base_rad + u.yaw_per_second * elapsed_s).min(std::f64::consts::PI);
+        let yaw_sigma_rad = self.yaw_sigma(state, input.t_us);
         StepOutput {
             t_us: input.t_us,
             map_from_body,

@@ -166,6 +166,12 @@ pub struct ExperienceMapParams {
     /// The current view is forgotten when no view has been observed for this long (a camera that stopped), so
     /// that new experiences are not tied to a stale view, seconds.
     pub view_max_age_s: f64,
+    /// One-sigma distance from the recognised experience at which the body is when its view is recognised (a
+    /// place is recognised over about this much of the path around where its view was learned): a loop closure
+    /// fuses the estimate with "at the experience" by this and the estimate's σ, metres.
+    pub closure_view_sigma_m: f64,
+    /// The same for the heading, radians.
+    pub closure_view_sigma_yaw_rad: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
     /// A map with at most this many links is corrected by whole sweeps, up to `max_sweeps_per_step` a step (the
@@ -188,6 +194,8 @@ impl Default for ExperienceMapParams {
             match_threshold_cells: 3.0,
             view_confirmations: 1,
             view_max_age_s: 10.0,
+            closure_view_sigma_m: 1.0,
+            closure_view_sigma_yaw_rad: 0.2,
             max_sweeps_per_step: 50,
             full_sweeps_max_links: 400,
             correction_budget_links_per_step: 10_000,
@@ -218,9 +226,9 @@ pub struct UncertaintyParams {
     pub lost_mps: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
-    /// A loop closure moving the estimate by more than this many √(σ² + σ_experience²) is refused as a false
-    /// recognition (pose cells wrap, so a wrong view match can look like a place one wrap away); 0 turns the
-    /// gate off.
+    /// A loop closure with the estimate farther from the recognised experience than this many
+    /// √(σ² + `experience_map.closure_view_sigma_m`²) is refused as a false recognition (pose cells wrap, so a
+    /// wrong view match can look like a place one wrap away); 0 turns the gate off.
     pub max_closure_sigmas: f64,
     /// One-sigma yaw uncertainty floor, radians.
     pub yaw_base_rad: f64,
@@ -364,6 +372,8 @@ impl Params {
             e.view_max_age_s.is_finite() && e.view_max_age_s > 0.0,
             "must be > 0",
         )?;
+        positive("experience_map.closure_view_sigma_m", e.closure_view_sigma_m)?;
+        positive("experience_map.closure_view_sigma_yaw_rad", e.closure_view_sigma_yaw_rad)?;
         let c = e.view_confirmations;
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let s = e.max_sweeps_per_step;

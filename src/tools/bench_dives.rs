@@ -85,6 +85,9 @@ pub struct DiveRun {
     pub views: usize,
     /// The lock losses.
     pub lock_losses: Vec<LockLoss>,
+    /// How honest the published σ is: the fraction of (step, horizontal axis) pairs whose true error along the
+    /// axis is within the step's one-sigma position uncertainty (≈ 0.68 for an honest Gaussian σ).
+    pub sigma_coverage: f64,
 }
 
 /// Median and worst ratio.
@@ -98,6 +101,8 @@ pub struct RatioSummary {
     pub worst_ratio: f64,
     /// False closures in all.
     pub false_closures: usize,
+    /// Mean of the dives' `sigma_coverage`.
+    pub sigma_coverage: f64,
     /// Lock losses, and how many recovered within 30 m of travel.
     pub lock_losses: usize,
     /// See `lock_losses`.
@@ -128,22 +133,40 @@ pub struct Summary {
     pub per_scenario: BTreeMap<String, RatioSummary>,
 }
 
-/// Records when loop closures happened (data time, µs).
+/// Records when loop closures happened (data time, µs), and each step's pose and position σ.
 #[derive(Default)]
-struct ClosureTimes(Vec<u64>);
+struct DiveSteps {
+    closures_us: Vec<u64>,
+    /// Data time, seconds; published position; its one-sigma uncertainty, metres.
+    sigmas: Vec<(TimedPose, f64)>,
+}
 
-impl ReplaySink for ClosureTimes {
+impl ReplaySink for DiveSteps {
     fn take(&mut self, _t_us: u64, drained: &Drained, _companion: &Companion) -> Result<()> {
         for step in &drained.steps {
             if step.events.iter().any(|e| matches!(e, MapEvent::LoopClosure { .. })) {
-                self.0.push(step.t_us);
+                self.closures_us.push(step.t_us);
             }
+            self.sigmas.push(((step.t_us as f64 * 1e-6, step.map_from_body), step.position_sigma_m));
         }
         Ok(())
     }
 }
 
-/// The dive of `scenario` with `seed` in `dir`, generated unless the same scenario text and seed made it.
+/// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ.
+fn sigma_coverage(truth: &[TimedPose], sigmas: &[(TimedPose, f64)]) -> f64 {
+    let estimate: Vec<TimedPose> = sigmas.iter().map(|(p, _)| *p).collect();
+    let sigma_at: std::collections::HashMap<u64, f64> = sigmas.iter().map(|((t, _), s)| (t.to_bits(), *s)).collect();
+    let pairs = eval::associate(truth, &estimate, 0.05);
+    let mut within = 0usize;
+    for ((t, e), (_, g)) in &pairs {
+        let sigma = sigma_at.get(&t.to_bits()).copied().unwrap_or(0.0);
+        let d = e.translation.vector - g.translation.vector;
+        within += [d.x, d.y].iter().filter(|v| v.abs() <= sigma).count();
+    }
+    within as f64 / (2 * pairs.len()).max(1) as f64
+}
+
 fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
     ensure_dive_from(scenario, seed, None, dir)
 }
@@ -216,16 +239,16 @@ fn path_between(truth: &[TimedPose], t0: f64, t1: f64) -> f64 {
 pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Result<DiveRun> {
     let tlog = dir.join("dive.tlog");
     let options = ReplayOptions { frames: Some(dir.join("frames")), ..Default::default() };
-    let mut closures = ClosureTimes::default();
-    let (summary, output) = replay::replay(&tlog, params, &options, &mut closures)?;
+    let mut steps = DiveSteps::default();
+    let (summary, output) = replay::replay(&tlog, params, &options, &mut steps)?;
     let truth = tum::read_tum(&dir.join("truth.tum"))?;
     let seconds =
         |poses: &[tum::Stamped]| -> Vec<TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
     let dr = eval::evaluate("dead reckoning", &truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
     let est = eval::evaluate("Hippo 3D", &truth, &seconds(&output.published), 0.05, 10.0)?;
     let errors = &est.error_over_time;
-    let false_closures = closures
-        .0
+    let false_closures = steps
+        .closures_us
         .iter()
         .filter(|t_us| {
             let t = **t_us as f64 * 1e-6;
@@ -265,6 +288,7 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
         views_recognised: summary.views_recognised,
         views: summary.frames_processed,
         lock_losses,
+        sigma_coverage: sigma_coverage(&truth, &steps.sigmas),
     })
 }
 
@@ -287,6 +311,7 @@ fn summarise(runs: &[&DiveRun]) -> RatioSummary {
         median_ratio: median,
         worst_ratio: worst,
         false_closures: runs.iter().map(|r| r.false_closures).sum(),
+        sigma_coverage: runs.iter().map(|r| r.sigma_coverage).sum::<f64>() / runs.len().max(1) as f64,
         lock_losses: losses.len(),
         recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),
     }
@@ -339,7 +364,7 @@ impl DivesResult {
     pub fn text(&self) -> String {
         let mut lines = vec![
             format!("bench dives ({} seeds)", self.seeds),
-            "scenario        seed   DR ATE m  Hippo ATE m  ratio  closures  false  recognised  lock losses: before → after m, recovered after m".to_string(),
+            "scenario        seed   DR ATE m  Hippo ATE m  ratio  closures  false  recognised  within 1σ  lock losses: before → after m, recovered after m".to_string(),
         ];
         for r in &self.runs {
             let losses: Vec<String> = r
@@ -351,7 +376,7 @@ impl DivesResult {
                 })
                 .collect();
             lines.push(format!(
-                "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>8}  {:>5}  {:>5}/{:<5} {}",
+                "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>8}  {:>5}  {:>5}/{:<5} {:>8.0}%  {}",
                 r.scenario,
                 r.seed,
                 r.dead_reckoning_ate_m,
@@ -361,13 +386,14 @@ impl DivesResult {
                 r.false_closures,
                 r.views_recognised,
                 r.views,
+                100.0 * r.sigma_coverage,
                 losses.join(", ")
             ));
         }
         let row = |name: &str, s: &RatioSummary| {
             format!(
-                "{name:<15} {} dives: median ratio {:.3}, worst {:.3}, {} false closures, {}/{} lock losses recovered within 30 m",
-                s.dives, s.median_ratio, s.worst_ratio, s.false_closures, s.recovered_within_30m, s.lock_losses
+                "{name:<15} {} dives: median ratio {:.3}, worst {:.3}, {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %)",
+                s.dives, s.median_ratio, s.worst_ratio, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage
             )
         };
         lines.push(row("all", &self.summary.all));
@@ -436,6 +462,7 @@ mod tests {
                 error_after_m: 2.0,
                 recovered_after_m: recovered,
             }],
+            sigma_coverage: 0.5,
         };
         let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
         let s = summarise(&runs.iter().collect::<Vec<_>>());

@@ -5,12 +5,18 @@
 //! The path: `laps` laps, each a rectangle survey of `survey_length_m` × `survey_width_m` at the upper depth, a
 //! vertical transit to the lower depth, the same rectangle flown the other way round, and a transit back up; the
 //! vehicle turns at a limited rate and changes depth at a limited speed. Odometry at `odometry_rate_hz`: forward,
-//! lateral and vertical body speeds with Gaussian noise, and the heading integrated from a yaw-rate gyro with
-//! Gaussian noise and a constant bias, so that dead reckoning really drifts. Places are the cells of a grid of
-//! `place_size_xy_m` × `place_size_xy_m` × `place_size_z_m` crossed with the heading rounded to the nearest of four
-//! sectors (0°, 90°, 180°, 270°); the template of a place is its id. Each view observation is the true place's
-//! template, replaced with probability R by a template drawn uniformly from every place of the grid around the
-//! survey.
+//! lateral and vertical body speeds with Gaussian noise (the paper's noise), and the heading integrated from a
+//! yaw-rate gyro with optional noise and a constant bias (the `gyro-bias` variant). Places are the cells of a grid
+//! of `place_size_xy_m` × `place_size_xy_m` × `place_size_z_m` crossed with the heading in eight sectors; the
+//! template of a place is its id. Each view observation is the true place's template, replaced with probability R
+//! by a wrong one: by default a *stored* place's (a template seen before, as a real front end fails: it returns
+//! another place it knows), drawn per view or kept for a whole visit of a place; or, as a variant, an id drawn
+//! uniformly from every place of the grid around the survey (which almost never hits a stored template).
+//!
+//! The odometry noise and the views draw from separate random streams, and each view draws the same numbers
+//! whatever R is, so runs at different R of one seed share their odometry and their wrong views are nested.
+//! Both the online pose and the final map (each experience's corrected position against the truth where it was
+//! made, the paper's Fig. 6-d) are scored against dead reckoning.
 
 use std::path::Path;
 use std::time::Instant;
@@ -60,8 +66,34 @@ pub struct Scenario {
     pub place_size_xy_m: f64,
     /// Vertical size of a place, metres.
     pub place_size_z_m: f64,
-    /// Margin of the place grid around the survey from which wrong templates are drawn, metres.
+    /// Margin of the place grid around the survey from which uniform wrong templates are drawn, metres.
     pub place_margin_m: f64,
+    /// Where a wrong template comes from.
+    pub wrong_templates: WrongTemplates,
+    /// How long a wrong template lasts.
+    pub wrong_template_persistence: Persistence,
+}
+
+/// Where a wrong template comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WrongTemplates {
+    /// A stored place: one of the templates seen so far, not the true one (a front end confusing two places it
+    /// knows).
+    Stored,
+    /// An id drawn uniformly from every place of the grid around the survey (mostly never seen).
+    Uniform,
+}
+
+/// How long a wrong template lasts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Persistence {
+    /// Each view is wrong on its own, with probability R.
+    Frame,
+    /// A visit of a place (the views until the true place changes) is wrong with probability R, all of it with the
+    /// same wrong template: a look-alike seen for as long as the vehicle is there.
+    Visit,
 }
 
 impl Default for Scenario {
@@ -78,11 +110,13 @@ impl Default for Scenario {
             odometry_rate_hz: 10.0,
             view_every_samples: 2,
             speed_noise_mps: 0.05,
-            yaw_rate_noise_radps: 0.005,
-            yaw_rate_bias_radps: 0.0003,
+            yaw_rate_noise_radps: 0.0,
+            yaw_rate_bias_radps: 0.0,
             place_size_xy_m: 2.0,
             place_size_z_m: 1.5,
             place_margin_m: 4.0,
+            wrong_templates: WrongTemplates::Stored,
+            wrong_template_persistence: Persistence::Frame,
         }
     }
 }
@@ -113,6 +147,11 @@ pub struct RunResult {
     pub dr_final_error_m: f64,
     /// Published-pose error at the end, metres.
     pub map_final_error_m: f64,
+    /// The final map against the truth (the paper's Fig. 6-d): RMS distance of each experience's corrected
+    /// position from the true position where it was made, metres.
+    pub final_map_rmse_m: f64,
+    /// final map / dead-reckoning ATE.
+    pub final_map_ratio: f64,
     /// Loop closures.
     pub loop_closures: usize,
     /// Experiences at the end.
@@ -243,16 +282,75 @@ impl PlaceGrid {
     }
 }
 
+/// The view stream of a run: which template each view observation shows. Its random numbers are its own, and
+/// every view draws the same ones whatever R is.
+struct Views<'a> {
+    scenario: &'a Scenario,
+    grid: PlaceGrid,
+    rng: ChaCha8Rng,
+    /// Templates seen so far (the stored places), in the order first seen.
+    stored: Vec<u64>,
+    /// The true place of the current visit, and its wrong template if the visit is a wrong one.
+    visit: Option<(u64, Option<u64>)>,
+}
+
+impl<'a> Views<'a> {
+    fn new(scenario: &'a Scenario, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(VIEW_STREAM);
+        Self { scenario, grid: PlaceGrid::new(scenario), rng, stored: Vec::new(), visit: None }
+    }
+
+    /// The template of a view at the true pose, at wrong-template rate `r`.
+    fn template(&mut self, sample: &TruthSample, r: f64) -> u64 {
+        let truth = place_of(self.scenario, &sample.position, sample.yaw, &self.grid);
+        let (draw, pick): (f64, u64) = (self.rng.gen(), self.rng.gen());
+        let wrong = match self.scenario.wrong_template_persistence {
+            Persistence::Frame => (draw < r).then(|| self.wrong_template(truth, pick)).flatten(),
+            Persistence::Visit => match self.visit {
+                Some((place, wrong)) if place == truth => wrong,
+                _ => {
+                    let wrong = (draw < r).then(|| self.wrong_template(truth, pick)).flatten();
+                    self.visit = Some((truth, wrong));
+                    wrong
+                }
+            },
+        };
+        let template = wrong.unwrap_or(truth);
+        if !self.stored.contains(&template) {
+            self.stored.push(template);
+        }
+        template
+    }
+
+    /// A wrong template for a view of `truth`, from `pick`: none while no other place is stored.
+    fn wrong_template(&self, truth: u64, pick: u64) -> Option<u64> {
+        match self.scenario.wrong_templates {
+            WrongTemplates::Uniform => Some(pick % self.grid.places()),
+            WrongTemplates::Stored => {
+                let others: Vec<u64> = self.stored.iter().copied().filter(|&t| t != truth).collect();
+                (!others.is_empty()).then(|| others[(pick % others.len() as u64) as usize])
+            }
+        }
+    }
+}
+
+/// The random streams of a seed: the odometry noise and the views draw from separate ones.
+const ODOMETRY_STREAM: u64 = 1;
+const VIEW_STREAM: u64 = 2;
+
 /// Runs one seed at wrong-template rate `r`.
 pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> {
     let s = &config.scenario;
     let truth = truth_path(s);
-    let grid = PlaceGrid::new(s);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(ODOMETRY_STREAM);
+    let mut views = Views::new(s, seed);
     let speed_noise = Normal::new(0.0, s.speed_noise_mps)?;
     let rate_noise = Normal::new(0.0, s.yaw_rate_noise_radps)?;
     let dt = 1.0 / s.odometry_rate_hz;
     let dt_us = (1e6 * dt).round() as u64;
+    let t0_us = 1_000_000;
 
     let mut slam = Hippo3d::new(config.slam.clone())?;
     let mut trace = RunTrace::default();
@@ -261,13 +359,9 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
     let mut loop_closures = 0;
     let started = Instant::now();
     for (i, sample) in truth.iter().enumerate() {
-        let t_us = 1_000_000 + i as u64 * dt_us;
+        let t_us = t0_us + i as u64 * dt_us;
         if i % s.view_every_samples.max(1) == 0 {
-            let template = if rng.gen_bool(r.clamp(0.0, 1.0)) {
-                rng.gen_range(0..grid.places())
-            } else {
-                place_of(s, &sample.position, sample.yaw, &grid)
-            };
+            let template = views.template(sample, r.clamp(0.0, 1.0));
             slam.add_view(ViewInput { t_us, template, score: 1.0 })?;
         }
         if i > 0 {
@@ -295,8 +389,17 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
         trace.published.push(out.map_from_body.translation.vector);
     }
     let elapsed = started.elapsed().as_secs_f64();
+    // The final map: each experience against the truth of the sample it was made at.
+    let mut map_errors_sq = Vec::new();
     if let Some(map) = slam.experience_map() {
-        trace.experiences = map.experiences().iter().map(|e| e.map_from_experience.translation.vector).collect();
+        for e in map.experiences() {
+            let position = e.map_from_experience.translation.vector;
+            trace.experiences.push(position);
+            let i = (e.t_us.saturating_sub(t0_us) / dt_us.max(1)) as usize;
+            if let Some(true_position) = trace.truth.get(i) {
+                map_errors_sq.push((position - true_position).norm_squared());
+            }
+        }
     }
     let rmse = |est: &[Vector3<f64>]| {
         let n = est.len().max(1) as f64;
@@ -308,13 +411,17 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
     };
     let dr_ate = rmse(&trace.dead_reckoning);
     let map_ate = rmse(&trace.published);
+    let final_map = (map_errors_sq.iter().sum::<f64>() / map_errors_sq.len().max(1) as f64).sqrt();
+    let ratio = |x: f64| if dr_ate > 0.0 { x / dr_ate } else { f64::NAN };
     let result = RunResult {
         seed,
         dr_ate_rmse_m: dr_ate,
         map_ate_rmse_m: map_ate,
-        ratio: if dr_ate > 0.0 { map_ate / dr_ate } else { f64::NAN },
+        ratio: ratio(map_ate),
         dr_final_error_m: final_error(&trace.dead_reckoning),
         map_final_error_m: final_error(&trace.published),
+        final_map_rmse_m: final_map,
+        final_map_ratio: ratio(final_map),
         loop_closures,
         experiences: slam.experience_map().map_or(0, |m| m.experiences().len()),
         view_cells: slam.view_cells().len(),
@@ -326,14 +433,20 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
 /// Aggregate over runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// The variant ([`Variant`]).
+    pub variant: String,
     /// Wrong-template rate R.
     pub wrong_template_rate: f64,
     /// Number of runs.
     pub runs: usize,
-    /// Median of map/DR ATE.
+    /// Median of map/DR ATE (the online pose).
     pub median_ratio: f64,
     /// Largest map/DR ATE.
     pub max_ratio: f64,
+    /// Median of final map / DR ATE.
+    pub median_final_map_ratio: f64,
+    /// Largest final map / DR ATE.
+    pub max_final_map_ratio: f64,
     /// Mean dead-reckoning ATE, metres.
     pub mean_dr_ate_rmse_m: f64,
     /// Mean map ATE, metres.
@@ -346,23 +459,20 @@ pub struct Summary {
     pub runs_map_better: usize,
 }
 
-/// Summarises runs.
-pub fn summarise(runs: &[RunResult], r: f64) -> Summary {
+/// Summarises the runs of a variant.
+pub fn summarise(runs: &[RunResult], variant: Variant, r: f64) -> Summary {
     let n = runs.len().max(1) as f64;
-    let mut ratios: Vec<f64> = runs.iter().map(|r| r.ratio).collect();
-    ratios.sort_by(f64::total_cmp);
-    let median = if ratios.is_empty() {
-        f64::NAN
-    } else if ratios.len() % 2 == 1 {
-        ratios[ratios.len() / 2]
-    } else {
-        0.5 * (ratios[ratios.len() / 2 - 1] + ratios[ratios.len() / 2])
-    };
+    let (median_ratio, max_ratio) = super::bench_dives::median_and_worst(runs.iter().map(|r| r.ratio).collect());
+    let (median_final, max_final) =
+        super::bench_dives::median_and_worst(runs.iter().map(|r| r.final_map_ratio).collect());
     Summary {
+        variant: variant.name().to_string(),
         wrong_template_rate: r,
         runs: runs.len(),
-        median_ratio: median,
-        max_ratio: ratios.last().copied().unwrap_or(f64::NAN),
+        median_ratio,
+        max_ratio,
+        median_final_map_ratio: median_final,
+        max_final_map_ratio: max_final,
         mean_dr_ate_rmse_m: runs.iter().map(|r| r.dr_ate_rmse_m).sum::<f64>() / n,
         mean_map_ate_rmse_m: runs.iter().map(|r| r.map_ate_rmse_m).sum::<f64>() / n,
         mean_loop_closures: runs.iter().map(|r| r.loop_closures as f64).sum::<f64>() / n,
@@ -370,6 +480,94 @@ pub fn summarise(runs: &[RunResult], r: f64) -> Summary {
         runs_map_better: runs.iter().filter(|r| r.ratio < 1.0).count(),
     }
 }
+
+/// A named variant of the benchmark, applied on top of the parameter file's scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// The file as it is: the paper's noise (speed only), wrong templates from stored places, per view.
+    Paper,
+    /// A gyro with noise (σ 0.005 rad/s) and a bias (0.0003 rad/s, about 1°/min): the heading drifts too, and the
+    /// SLAM's yaw σ grows at the shipped default rate.
+    GyroBias,
+    /// Wrong templates kept for a whole visit of a place (a look-alike seen for as long as the vehicle is there).
+    PerVisit,
+    /// Wrong templates drawn uniformly from every place of the grid (the earlier benchmark's).
+    Uniform,
+    /// Perfect odometry and perfect views (R = 0 whatever is asked), and the SLAM told so (its σ grows 0.1 % of the
+    /// path): the map must do no harm.
+    Perfect,
+}
+
+impl Variant {
+    /// Every variant, in the order the bench reports them.
+    pub const ALL: [Variant; 5] =
+        [Variant::Paper, Variant::GyroBias, Variant::PerVisit, Variant::Uniform, Variant::Perfect];
+
+    /// Its name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Paper => "paper",
+            Variant::GyroBias => "gyro-bias",
+            Variant::PerVisit => "per-visit",
+            Variant::Uniform => "uniform",
+            Variant::Perfect => "perfect",
+        }
+    }
+
+    /// Parses `all` or a comma-separated list of names.
+    pub fn parse_list(spec: &str) -> Result<Vec<Variant>, String> {
+        if spec.trim() == "all" {
+            return Ok(Self::ALL.to_vec());
+        }
+        spec.split(',')
+            .map(|name| {
+                Self::ALL.into_iter().find(|v| v.name() == name.trim()).ok_or_else(|| {
+                    let names: Vec<&str> = Self::ALL.iter().map(|v| v.name()).collect();
+                    format!("variant `{}`: expected all or one of {}", name.trim(), names.join(", "))
+                })
+            })
+            .collect()
+    }
+
+    /// The configuration and wrong-template rate this variant runs with.
+    pub fn apply(self, config: &Config, r: f64) -> (Config, f64) {
+        let mut c = config.clone();
+        let s = &mut c.scenario;
+        match self {
+            Variant::Paper => {}
+            Variant::GyroBias => {
+                s.yaw_rate_noise_radps = GYRO_NOISE_RADPS;
+                s.yaw_rate_bias_radps = GYRO_BIAS_RADPS;
+                // The SLAM is told its heading drifts (the shipped default, about this gyro's bias).
+                c.slam.uncertainty.yaw_per_second = crate::core::Params::default().uncertainty.yaw_per_second;
+            }
+            Variant::PerVisit => s.wrong_template_persistence = Persistence::Visit,
+            Variant::Uniform => s.wrong_templates = WrongTemplates::Uniform,
+            Variant::Perfect => {
+                s.speed_noise_mps = 0.0;
+                s.yaw_rate_noise_radps = 0.0;
+                s.yaw_rate_bias_radps = 0.0;
+                // The SLAM is told its odometry is good (honest σ): a recognition then hardly moves it.
+                c.slam.uncertainty.per_metre = PERFECT_PER_METRE;
+                c.slam.uncertainty.yaw_per_second = 0.0;
+                return (c, 0.0);
+            }
+        }
+        (c, r)
+    }
+}
+
+/// The `gyro-bias` variant's gyro: white noise, radians per second, and a constant bias, radians per second.
+const GYRO_NOISE_RADPS: f64 = 0.005;
+const GYRO_BIAS_RADPS: f64 = 0.0003;
+
+/// The `perfect` variant's position σ growth, metres per metre of path: odometry known to be good.
+const PERFECT_PER_METRE: f64 = 0.001;
+
+/// Seeds that parameters are chosen on, and the held-out ones (README).
+pub const DEVELOPMENT_SEEDS: std::ops::RangeInclusive<u64> = 1..=10;
+/// See [`DEVELOPMENT_SEEDS`].
+pub const HELD_OUT_SEEDS: std::ops::RangeInclusive<u64> = 11..=40;
 
 /// Parses a seed list: `N` (seeds 1..=N), `A-B` (inclusive) or `a,b,c`.
 pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
@@ -392,73 +590,135 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
     Ok((1..=n).collect())
 }
 
-/// `hippo3d bench case-study-one`: runs the seeds, prints a row per seed and the summary (or one JSON object), and
-/// plots the first seed when asked.
-pub fn bench(seeds: &str, r: f64, params: &Path, json: bool, plot: Option<&Path>) -> Result<()> {
-    if !(0.0..=1.0).contains(&r) {
-        bail!("--wrong-template-rate {r}: must be in [0, 1]");
+/// What `hippo3d bench case-study-one` runs.
+#[derive(Debug, Clone)]
+pub struct BenchOptions<'a> {
+    /// Seeds, as [`parse_seeds`] reads them; `None`: the development seeds, or the held-out ones.
+    pub seeds: Option<&'a str>,
+    /// Run the held-out seeds (and refuse others).
+    pub held_out: bool,
+    /// Wrong-template rate R.
+    pub r: f64,
+    /// Variants, as [`Variant::parse_list`] reads them.
+    pub variants: &'a str,
+    /// The parameter file.
+    pub params: &'a Path,
+    /// One JSON object instead of the tables.
+    pub json: bool,
+    /// A plot of the first variant's first seed.
+    pub plot: Option<&'a Path>,
+}
+
+/// `hippo3d bench case-study-one`: runs the seeds of each variant, prints a row per seed and a summary per variant
+/// (or one JSON object), and plots the first seed when asked.
+pub fn bench(o: &BenchOptions) -> Result<()> {
+    if !(0.0..=1.0).contains(&o.r) {
+        bail!("--wrong-template-rate {}: must be in [0, 1]", o.r);
     }
-    let seeds = parse_seeds(seeds).map_err(anyhow::Error::msg)?;
-    let config: Config = crate::config::load_toml(params)?;
-    config.slam.validate().with_context(|| format!("{}", params.display()))?;
-    let mut runs = Vec::new();
-    for (i, &seed) in seeds.iter().enumerate() {
-        let (result, trace) = run(&config, seed, r).with_context(|| format!("case study one, seed {seed}"))?;
-        if i == 0 {
-            if let Some(path) = plot {
-                super::plot::case_study_one(path, &trace, &result)
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
+    let seeds = match o.seeds {
+        Some(spec) => parse_seeds(spec).map_err(anyhow::Error::msg)?,
+        None if o.held_out => HELD_OUT_SEEDS.collect(),
+        None => DEVELOPMENT_SEEDS.collect(),
+    };
+    if o.held_out {
+        if let Some(s) = seeds.iter().find(|s| !HELD_OUT_SEEDS.contains(s)) {
+            bail!("--held-out: seed {s} is not in the held-out range {HELD_OUT_SEEDS:?} (README)");
         }
-        if !json {
-            if i == 0 {
+    } else if let Some(s) = seeds.iter().find(|s| HELD_OUT_SEEDS.contains(s)) {
+        bail!("seed {s} is held out: use --held-out to run it (and tune nothing on it)");
+    }
+    let variants = Variant::parse_list(o.variants).map_err(anyhow::Error::msg)?;
+    let config: Config = crate::config::load_toml(o.params)?;
+    config.slam.validate().with_context(|| format!("{}", o.params.display()))?;
+    let mut results = Vec::new();
+    for (v, &variant) in variants.iter().enumerate() {
+        let (config, r) = variant.apply(&config, o.r);
+        let mut runs = Vec::new();
+        for (i, &seed) in seeds.iter().enumerate() {
+            let (result, trace) = run(&config, seed, r)
+                .with_context(|| format!("case study one, variant {}, seed {seed}", variant.name()))?;
+            if v == 0 && i == 0 {
+                if let Some(path) = o.plot {
+                    super::plot::case_study_one(path, &trace, &result)
+                        .with_context(|| format!("writing {}", path.display()))?;
+                }
+            }
+            if !o.json {
+                if i == 0 {
+                    println!("variant {} (R = {r:.2})", variant.name());
+                    println!(
+                        "{:>5} {:>9} {:>10} {:>7} {:>12} {:>10} {:>11} {:>6} {:>6} {:>6} {:>8}",
+                        "seed",
+                        "DR ATE m",
+                        "map ATE m",
+                        "ratio",
+                        "final map m",
+                        "map ratio",
+                        "map final m",
+                        "loops",
+                        "exps",
+                        "views",
+                        "steps/s"
+                    );
+                }
                 println!(
-                    "{:>5} {:>12} {:>12} {:>7} {:>12} {:>12} {:>6} {:>6} {:>6} {:>9}",
-                    "seed",
-                    "DR ATE m",
-                    "map ATE m",
-                    "ratio",
-                    "DR final m",
-                    "map final m",
-                    "loops",
-                    "exps",
-                    "views",
-                    "steps/s"
+                    "{:>5} {:>9.2} {:>10.2} {:>7.3} {:>12.2} {:>10.3} {:>11.2} {:>6} {:>6} {:>6} {:>8.0}",
+                    result.seed,
+                    result.dr_ate_rmse_m,
+                    result.map_ate_rmse_m,
+                    result.ratio,
+                    result.final_map_rmse_m,
+                    result.final_map_ratio,
+                    result.map_final_error_m,
+                    result.loop_closures,
+                    result.experiences,
+                    result.view_cells,
+                    result.steps_per_s
                 );
             }
-            println!(
-                "{:>5} {:>12.2} {:>12.2} {:>7.3} {:>12.2} {:>12.2} {:>6} {:>6} {:>6} {:>9.0}",
-                result.seed,
-                result.dr_ate_rmse_m,
-                result.map_ate_rmse_m,
-                result.ratio,
-                result.dr_final_error_m,
-                result.map_final_error_m,
-                result.loop_closures,
-                result.experiences,
-                result.view_cells,
-                result.steps_per_s
-            );
+            runs.push(result);
         }
-        runs.push(result);
+        let summary = summarise(&runs, variant, r);
+        if !o.json {
+            println!("{}", summary.text());
+        }
+        results.push((runs, summary));
     }
-    let summary = summarise(&runs, r);
-    if json {
-        println!("{}", serde_json::json!({ "runs": runs, "summary": summary }));
-    } else {
-        println!(
-            "R = {:.2}: {} runs, median ratio {:.3}, max ratio {:.3}, map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m, mean loop closures {:.1}, {:.0} steps/s",
-            r,
-            summary.runs,
-            summary.median_ratio,
-            summary.max_ratio,
-            summary.runs_map_better,
-            summary.runs,
-            summary.mean_dr_ate_rmse_m,
-            summary.mean_map_ate_rmse_m,
-            summary.mean_loop_closures,
-            summary.mean_steps_per_s
-        );
+    if o.json {
+        let variants: Vec<serde_json::Value> = results
+            .iter()
+            .map(|(runs, summary)| serde_json::json!({ "variant": summary.variant, "runs": runs, "summary": summary }))
+            .collect();
+        let (runs, summary) = &results[0];
+        println!("{}", serde_json::json!({ "runs": runs, "summary": summary, "variants": variants }));
+    } else if results.len() > 1 {
+        println!("\nsummary");
+        for (_, summary) in &results {
+            println!("{}", summary.text());
+        }
     }
     Ok(())
+}
+
+impl Summary {
+    /// One line.
+    pub fn text(&self) -> String {
+        format!(
+            "{:<10} R = {:.2}: {} runs, online median ratio {:.3}, worst {:.3}; final map median ratio {:.3}, worst \
+             {:.3}; map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m, mean loop closures {:.1}, {:.0} steps/s",
+            self.variant,
+            self.wrong_template_rate,
+            self.runs,
+            self.median_ratio,
+            self.max_ratio,
+            self.median_final_map_ratio,
+            self.max_final_map_ratio,
+            self.runs_map_better,
+            self.runs,
+            self.mean_dr_ate_rmse_m,
+            self.mean_map_ate_rmse_m,
+            self.mean_loop_closures,
+            self.mean_steps_per_s
+        )
+    }
 }
