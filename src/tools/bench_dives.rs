@@ -371,7 +371,7 @@ impl DivesResult {
                 .lock_losses
                 .iter()
                 .map(|l| {
-                    let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{m:.0}"));
+                    let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{:.0}", m.max(0.0)));
                     format!("{:.1}→{:.1} ({rec})", l.error_before_m, l.error_after_m)
                 })
                 .collect();
