@@ -179,6 +179,10 @@ struct OdometryState {
     /// Odometry path length since the start, metres.
     #[serde(default)]
     path_m: f64,
+    /// Position σ grown from motion odometry did not measure (bridged or lost) since the estimate was last
+    /// re-anchored or confirmed by agreeing recognitions, metres (`relocalisation.reanchor_sigma_m`).
+    #[serde(default)]
+    unverified_m: f64,
 }
 
 /// The Hippo 3D SLAM: pose cells, view cells and the experience map.
@@ -209,6 +213,10 @@ pub struct Hippo3d {
     /// depth sensor places it on the map's z directly.
     #[serde(default)]
     depth_datum_m: Option<f64>,
+    /// During a dive, while the position σ is large: recognitions of mapped places that may re-anchor the estimate
+    /// (`relocalisation.reanchor_sigma_m`).
+    #[serde(default)]
+    reanchor: Relocalisation,
 }
 
 fn yes() -> bool {
@@ -278,6 +286,7 @@ impl Hippo3d {
             last_view_t_us: None,
             relocalisation: None,
             depth_datum_m: None,
+            reanchor: Relocalisation::default(),
             params,
         })
     }
@@ -320,6 +329,7 @@ impl Hippo3d {
         self.last_view_us = None;
         self.last_view_t_us = None;
         self.relocalisation = Some(Relocalisation::default());
+        self.reanchor = Relocalisation::default();
     }
 
     /// Takes new settings for what does not shape the network: the experience map's matching and correction,
@@ -409,6 +419,9 @@ impl Hippo3d {
             sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
             closure_t_us: prev.closure_t_us,
             path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
+            unverified_m: prev.unverified_m
+                + self.params.uncertainty.bridged_mps * input.bridged_s
+                + self.params.uncertainty.lost_mps * input.lost_s,
         };
         if self.relocalisation.is_some() {
             self.pose_cells.step(&motion);
@@ -421,11 +434,14 @@ impl Hippo3d {
         self.pending_views.retain(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us);
         let dropped_views = std::mem::take(&mut self.dropped_views) + waiting - self.pending_views.len();
         let mut views = Vec::with_capacity(self.pending_views.len());
+        let mut recognised = Vec::new();
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
+            } else {
+                recognised.push(activation.cell);
             }
             let streak = match self.view_streak {
                 Some((cell, n)) if cell == activation.cell => n + 1,
@@ -462,7 +478,9 @@ impl Hippo3d {
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
-        match map.update(centre, self.active_view, &current_from_body, input.t_us, gate) {
+        let change = map.update(centre, self.active_view, &current_from_body, input.t_us, gate);
+        let moved = matches!(change, MapChange::Moved { .. });
+        match change {
             MapChange::None => {}
             MapChange::Created { id, link } => {
                 state.odom_at_experience = odom_now;
@@ -486,11 +504,79 @@ impl Hippo3d {
                 }
             }
         }
+        let reanchor_m = self.params.relocalisation.reanchor_sigma_m;
+        if reanchor_m <= 0.0 || state.unverified_m < reanchor_m {
+            self.reanchor.recognitions.clear();
+        } else if !moved {
+            self.reanchor_after_loss(&mut state, input, &recognised, gate, &mut events);
+        }
+        let map = self.map.as_mut().expect("the map exists once odometry has started");
         map.correct();
         let mut output = self.publish(&state, input, events, views, centre);
         output.dropped_views = dropped_views;
         self.odometry = Some(state);
         Ok(output)
+    }
+
+    /// After motion odometry did not measure (at least `reanchor_sigma_m` of σ from bridged or lost motion): gathers the recognitions of mapped places as the start of a dive does
+    /// ([`Hippo3d::seek_fix`], offsets from the odometry frame, which the loss does not disturb), and when enough
+    /// agree on a place that the loop-closure gate allows, re-anchors the estimate there: the pose cells reset at
+    /// the place, and the map closes the loop from the current experience. A fix within `fix_tolerance_m` of the
+    /// estimate confirms it; either way the search ends until odometry is lost again.
+    fn reanchor_after_loss(
+        &mut self,
+        state: &mut OdometryState,
+        input: &OdometryInput,
+        recognised: &[usize],
+        gate: ClosureGate,
+        events: &mut Vec<MapEvent>,
+    ) {
+        let r = self.params.relocalisation.clone();
+        let map = self.map.as_mut().expect("the map exists once odometry has started");
+        let mut added = false;
+        for &cell in recognised {
+            let offsets: Vec<(usize, Vector3<f64>)> = map
+                .experiences_of_view(cell)
+                .iter()
+                .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
+                .collect();
+            if !offsets.is_empty() {
+                let at = state.position;
+                self.reanchor.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, at, offsets });
+                added = true;
+            }
+        }
+        self.reanchor.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
+        let Some(mut fix) = added.then(|| best_fix(&self.reanchor.recognitions, &r)).flatten() else { return };
+        if let (Some(datum), Some(depth)) = (self.depth_datum_m, input.depth_m) {
+            fix.offset.z = depth - datum - state.position.z;
+        }
+        let yaw_now = yaw_of(&input.ned_from_body);
+        let odom_now = level_pose(state.position, yaw_now);
+        let current_from_body = state.odom_at_experience.inverse() * odom_now;
+        let before = map.current_experience().map_from_experience * current_from_body;
+        let found = level_pose(state.position + fix.offset, yaw_of(&before.rotation));
+        let jump_m = (found.translation.vector - before.translation.vector).norm();
+        let allowed = gate.sigmas * gate.sigma_m.hypot(map.params().closure_view_sigma_m).max(gate.base_m);
+        let from = map.current();
+        let tolerance = r.fix_tolerance_m;
+        if gate.sigmas > 0.0 && jump_m > allowed {
+            return;
+        }
+        self.reanchor.recognitions.clear();
+        state.unverified_m = 0.0;
+        if fix.experience == from || jump_m <= tolerance {
+            return; // The recognitions confirm the estimate.
+        }
+        let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
+        self.pose_cells.reset(map.cell_of_body(fix.experience, &experience_from_body));
+        map.close_loop(from, fix.experience, current_from_body * experience_from_body.inverse(), input.t_us);
+        map.set_current(fix.experience);
+        state.odom_at_experience = odom_now * experience_from_body.inverse();
+        state.sigma_growth_m = (fix.spread_m - self.params.uncertainty.base_m).max(0.0);
+        state.closure_t_us = input.t_us;
+        events.push(MapEvent::NewLink { from, to: fix.experience });
+        events.push(MapEvent::LoopClosure { from, to: fix.experience, jump_m });
     }
 
     /// The growth of the position σ over one sample: `per_metre` of the horizontal path (depth comes from the
@@ -535,6 +621,7 @@ impl Hippo3d {
             sigma_growth_m: 0.0,
             closure_t_us: input.t_us,
             path_m: 0.0,
+            unverified_m: 0.0,
         };
         if self.relocalisation.is_some() {
             // A new dive on a loaded map: the map stays, the vehicle is found on it later.
@@ -729,7 +816,7 @@ impl Hippo3d {
                 let o = odometry;
                 let finite = o.position.iter().chain(o.ned_from_body.coords.iter()).all(|v| v.is_finite())
                     && o.depth_m.is_none_or(f64::is_finite)
-                    && [o.sigma_growth_m, o.path_m].iter().all(|v| v.is_finite())
+                    && [o.sigma_growth_m, o.path_m, o.unverified_m].iter().all(|v| v.is_finite())
                     && o.odom_at_experience.translation.vector.iter().all(|v| v.is_finite())
                     && o.odom_at_experience.rotation.coords.iter().all(|v| v.is_finite());
                 if !finite {
@@ -742,16 +829,22 @@ impl Hippo3d {
         if self.depth_datum_m.is_some_and(|d| !d.is_finite()) {
             return inconsistent("the map's depth datum is not finite");
         }
-        if let Some(search) = &self.relocalisation {
-            let n_experiences = self.map.as_ref().map_or(0, |m| m.experiences().len());
-            let fits = search.recognitions.iter().all(|x| {
+        let n_experiences = self.map.as_ref().map_or(0, |m| m.experiences().len());
+        let fits = |search: &Relocalisation| {
+            search.recognitions.iter().all(|x| {
                 x.view_cell < n_views
                     && x.path_m.is_finite()
+                    && x.at.iter().all(|v| v.is_finite())
                     && x.offsets.iter().all(|(e, o)| *e < n_experiences && o.iter().all(|v| v.is_finite()))
-            });
-            if self.map.is_none() || !fits {
+            })
+        };
+        if let Some(search) = &self.relocalisation {
+            if self.map.is_none() || !fits(search) {
                 return inconsistent("the search for the vehicle on the map does not fit the map");
             }
+        }
+        if !fits(&self.reanchor) || (self.map.is_none() && !self.reanchor.recognitions.is_empty()) {
+            return inconsistent("the re-anchoring search does not fit the map");
         }
         if self.active_view.is_some_and(|v| v >= n_views) || self.view_streak.is_some_and(|(v, _)| v >= n_views) {
             return inconsistent("the current view cell does not exist");

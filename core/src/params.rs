@@ -286,6 +286,11 @@ pub struct RelocalisationParams {
     pub fix_tolerance_per_metre: f64,
     /// Recognitions older than this much odometry path are forgotten, metres.
     pub fix_window_m: f64,
+    /// During a dive, once motion odometry did not measure (a DVL gap, bridged or lost) has grown the position σ by
+    /// this much, recognitions of mapped places are gathered the same way until they agree; a fix that the
+    /// loop-closure gate allows re-anchors the estimate there (the pose cells reset at the place, the map closes the
+    /// loop); 0: never, metres.
+    pub reanchor_sigma_m: f64,
 }
 
 impl Default for RelocalisationParams {
@@ -296,6 +301,7 @@ impl Default for RelocalisationParams {
             fix_tolerance_m: 1.0,
             fix_tolerance_per_metre: 0.05,
             fix_window_m: 30.0,
+            reanchor_sigma_m: 0.5,
         }
     }
 }
@@ -420,6 +426,7 @@ impl Params {
         positive("relocalisation.fix_tolerance_m", r.fix_tolerance_m)?;
         non_negative("relocalisation.fix_tolerance_per_metre", r.fix_tolerance_per_metre)?;
         positive("relocalisation.fix_window_m", r.fix_window_m)?;
+        non_negative("relocalisation.reanchor_sigma_m", r.reanchor_sigma_m)?;
         Ok(())
     }
 }

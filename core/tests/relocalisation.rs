@@ -128,3 +128,32 @@ fn without_a_map_a_new_dive_starts_one() {
     let outputs = run(&mut slam, &dive(5, 0.0, 0.2, 1_000_000_000, None));
     assert!(outputs.iter().all(|o| o.on_map));
 }
+
+/// A loss of bottom lock whose motion is lost (8 s at 0.4 m/s, as a real DVL driver loses it): the estimate falls
+/// 3 m behind. Views of the mapped places then agree on where the vehicle is, and re-anchor it there within a couple
+/// of metres of travel, without waiting for the view injections to drag the pose-cell packet 6 cells back.
+#[test]
+fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
+    let run_with = |reanchor_sigma_m: f64| {
+        let mut params = Params::default();
+        params.relocalisation.reanchor_sigma_m = reanchor_sigma_m;
+        let mut slam = Hippo3d::new(params).unwrap();
+        let mut samples = dive(7, 0.0, 3.0, 1_000_000_000, None);
+        let lap_steps = samples.len() / 3;
+        let loss = lap_steps + lap_steps / 4..lap_steps + lap_steps / 4 + 80;
+        for s in &mut samples[loss.clone()] {
+            s.odometry.motion = BodyMotion::Velocity(Vector3::zeros());
+            s.odometry.lost_s = 0.1;
+        }
+        let outputs = run(&mut slam, &samples);
+        let error = |i: usize| (outputs[i].map_from_body.translation.vector - samples[i].truth).norm();
+        // Just after the loss, and 2 m of travel later.
+        (error(loss.end), error(loss.end + 50))
+    };
+    let (just_after, later) = run_with(Params::default().relocalisation.reanchor_sigma_m);
+    let (_, later_without) = run_with(0.0);
+    eprintln!("after the loss {just_after:.2} m; 2 m later {later:.2} m (without re-anchoring {later_without:.2} m)");
+    assert!(just_after > 2.0, "the loss puts the estimate {just_after:.2} m off");
+    assert!(later < 0.5 * just_after, "2 m of travel later the estimate is still {later:.2} m off");
+    assert!(later < later_without - 0.5, "re-anchoring helps: {later:.2} m against {later_without:.2} m");
+}
