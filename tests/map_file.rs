@@ -148,10 +148,10 @@ fn every_broken_map_is_refused_naming_its_cause() {
     corrupt[at] ^= 0x40;
     assert!(matches!(refused(&corrupt), MapFileError::Corrupt(_)));
     let mut newer = bytes.clone();
-    newer[12] = 2;
+    newer[12] = 3;
     let e = refused(&newer);
-    assert!(matches!(e, MapFileError::Version { found: 2, .. }), "{e}");
-    assert!(e.to_string().contains("format version 2"), "{e}");
+    assert!(matches!(e, MapFileError::Version { found: 3, .. }), "{e}");
+    assert!(e.to_string().contains("format version 3"), "{e}");
 }
 
 #[test]

@@ -243,6 +243,18 @@ struct Recognition {
     offsets: Vec<(usize, Vector3<f64>)>,
 }
 
+impl Recognition {
+    /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view.
+    fn of(map: &ExperienceMap, view_cell: usize, state: &OdometryState) -> Option<Self> {
+        let offsets: Vec<(usize, Vector3<f64>)> = map
+            .experiences_of_view(view_cell)
+            .iter()
+            .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
+            .collect();
+        (!offsets.is_empty()).then_some(Self { view_cell, path_m: state.path_m, at: state.position, offsets })
+    }
+}
+
 /// A saved state that cannot be loaded.
 #[derive(Debug, Error)]
 pub enum StateError {
@@ -535,14 +547,8 @@ impl Hippo3d {
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let mut added = false;
         for &cell in recognised {
-            let offsets: Vec<(usize, Vector3<f64>)> = map
-                .experiences_of_view(cell)
-                .iter()
-                .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
-                .collect();
-            if !offsets.is_empty() {
-                let at = state.position;
-                self.reanchor.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, at, offsets });
+            if let Some(recognition) = Recognition::of(map, cell, state) {
+                self.reanchor.recognitions.push(recognition);
                 added = true;
             }
         }
@@ -702,14 +708,8 @@ impl Hippo3d {
         for view in views.iter().filter(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let Some(cell) = self.view_cells.cell_of(view.template) else { continue };
-            let offsets: Vec<(usize, Vector3<f64>)> = map
-                .experiences_of_view(cell)
-                .iter()
-                .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
-                .collect();
-            if !offsets.is_empty() {
-                let at = state.position;
-                search.recognitions.push(Recognition { view_cell: cell, path_m: state.path_m, at, offsets });
+            if let Some(recognition) = Recognition::of(map, cell, &state) {
+                search.recognitions.push(recognition);
                 added = true;
             }
         }
