@@ -328,8 +328,9 @@ impl<'a> Views<'a> {
         match self.scenario.wrong_templates {
             WrongTemplates::Uniform => Some(pick % self.grid.places()),
             WrongTemplates::Stored => {
-                let others: Vec<u64> = self.stored.iter().copied().filter(|&t| t != truth).collect();
-                (!others.is_empty()).then(|| others[(pick % others.len() as u64) as usize])
+                let others = || self.stored.iter().copied().filter(move |&t| t != truth);
+                let n = others().count() as u64;
+                (n > 0).then(|| others().nth((pick % n.max(1)) as usize)).flatten()
             }
         }
     }
