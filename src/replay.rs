@@ -131,6 +131,29 @@ impl ReplaySink for () {
     }
 }
 
+/// Two sinks, each given everything (the first first).
+impl<A: ReplaySink, B: ReplaySink> ReplaySink for (A, B) {
+    fn take(&mut self, t_us: u64, drained: &Drained, companion: &Companion) -> Result<()> {
+        self.0.take(t_us, drained, companion)?;
+        self.1.take(t_us, drained, companion)
+    }
+
+    fn mavlink_in(&mut self, t_us: u64, header: &mavlink::MavHeader, message: &MavMessage) -> Result<()> {
+        self.0.mavlink_in(t_us, header, message)?;
+        self.1.mavlink_in(t_us, header, message)
+    }
+
+    fn finish(&mut self, t_us: u64, companion: &Companion) -> Result<()> {
+        self.0.finish(t_us, companion)?;
+        self.1.finish(t_us, companion)
+    }
+
+    fn view(&mut self, image: &opencv::core::Mat, view: &ViewObservation) -> Result<()> {
+        self.0.view(image, view)?;
+        self.1.view(image, view)
+    }
+}
+
 /// Where a replay's outputs go: the estimates to a link (`--send`), everything to the dive log (`--mcap`), the
 /// log time to a progress bar.
 pub struct ReplayOutputs {

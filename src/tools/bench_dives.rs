@@ -85,6 +85,12 @@ pub struct DiveRun {
     pub views: usize,
     /// The lock losses.
     pub lock_losses: Vec<LockLoss>,
+    /// The final map against the truth (the paper's Fig. 6-d): the RMS distance of each experience's corrected
+    /// position from where the vehicle truly was when it was made, metres; and dead reckoning's RMS error at the
+    /// same times, metres.
+    pub final_map_m: f64,
+    /// See `final_map_m`.
+    pub dead_reckoning_at_experiences_m: f64,
     /// How honest the published σ is: the fraction of (step, horizontal axis) pairs whose true error along the
     /// axis is within the step's one-sigma position uncertainty (≈ 0.68 for an honest Gaussian σ).
     pub sigma_coverage: f64,
@@ -133,12 +139,14 @@ pub struct Summary {
     pub per_scenario: BTreeMap<String, RatioSummary>,
 }
 
-/// Records when loop closures happened (data time, µs), and each step's pose and position σ.
+/// Records when loop closures happened (data time, µs), each step's pose and position σ, and the final map.
 #[derive(Default)]
-struct DiveSteps {
+pub(crate) struct DiveSteps {
     closures_us: Vec<u64>,
     /// Data time, seconds; published position; its one-sigma uncertainty, metres.
     sigmas: Vec<(TimedPose, f64)>,
+    /// Each experience of the final map: when it was made (data time, seconds) and its corrected pose.
+    experiences: Vec<TimedPose>,
 }
 
 impl ReplaySink for DiveSteps {
@@ -151,6 +159,24 @@ impl ReplaySink for DiveSteps {
         }
         Ok(())
     }
+
+    fn finish(&mut self, _t_us: u64, companion: &Companion) -> Result<()> {
+        if let Some(map) = companion.slam().experience_map() {
+            self.experiences =
+                map.experiences().iter().map(|e| (e.t_us as f64 * 1e-6, e.map_from_experience)).collect();
+        }
+        Ok(())
+    }
+}
+
+/// The RMS of the experiences' distances from the truth when they were made, and of dead reckoning's errors
+/// (`dr_errors`, over time) at the same times, metres.
+fn final_map_errors(truth: &[TimedPose], experiences: &[TimedPose], dr_errors: &[(f64, f64)]) -> (f64, f64) {
+    let pairs = eval::associate(truth, experiences, 0.05);
+    let rms = |v: Vec<f64>| (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let map = rms(pairs.iter().map(|(e, t)| (e.1.translation.vector - t.1.translation.vector).norm()).collect());
+    let dr = rms(pairs.iter().filter_map(|(e, _)| error_at(dr_errors, e.0)).collect());
+    (map, dr)
 }
 
 /// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ.
@@ -241,6 +267,19 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
     let options = ReplayOptions { frames: Some(dir.join("frames")), ..Default::default() };
     let mut steps = DiveSteps::default();
     let (summary, output) = replay::replay(&tlog, params, &options, &mut steps)?;
+    score_dive(name, seed, dir, &summary, &output, &steps)
+}
+
+/// Scores a replay of the dive in `dir` (its `dive.tlog` and `truth.tum`), `steps` recorded by the replay's sink.
+pub(crate) fn score_dive(
+    name: &str,
+    seed: u64,
+    dir: &Path,
+    summary: &replay::ReplaySummary,
+    output: &replay::ReplayOutput,
+    steps: &DiveSteps,
+) -> Result<DiveRun> {
+    let tlog = dir.join("dive.tlog");
     let truth = tum::read_tum(&dir.join("truth.tum"))?;
     let seconds =
         |poses: &[tum::Stamped]| -> Vec<TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
@@ -258,6 +297,8 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
             }
         })
         .count();
+    let (final_map_m, dead_reckoning_at_experiences_m) =
+        final_map_errors(&truth, &steps.experiences, &dr.error_over_time);
     let start_s = truth.first().map_or(0.0, |p| p.0);
     let bytes = std::fs::read(&tlog)?;
     let lock_losses = lock_losses(&bytes)
@@ -288,6 +329,8 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
         views_recognised: summary.views_recognised,
         views: summary.frames_processed,
         lock_losses,
+        final_map_m,
+        dead_reckoning_at_experiences_m,
         sigma_coverage: sigma_coverage(&truth, &steps.sigmas),
     })
 }
@@ -359,37 +402,43 @@ pub fn run(
     })
 }
 
+/// The table's header and one row per dive.
+pub fn table(runs: &[DiveRun]) -> Vec<String> {
+    let mut lines = vec!["scenario        seed   DR ATE m  Hippo ATE m  ratio  map m (DR)   closures  false  recognised  within 1σ  lock losses: before → after m, recovered after m".to_string()];
+    for r in runs {
+        let losses: Vec<String> = r
+            .lock_losses
+            .iter()
+            .map(|l| {
+                let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{:.0}", m.max(0.0)));
+                format!("{:.1}→{:.1} ({rec})", l.error_before_m, l.error_after_m)
+            })
+            .collect();
+        lines.push(format!(
+            "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>5.2} ({:.2})  {:>8}  {:>5}  {:>5}/{:<5} {:>8.0}%  {}",
+            r.scenario,
+            r.seed,
+            r.dead_reckoning_ate_m,
+            r.hippo3d_ate_m,
+            r.ratio,
+            r.final_map_m,
+            r.dead_reckoning_at_experiences_m,
+            r.loop_closures,
+            r.false_closures,
+            r.views_recognised,
+            r.views,
+            100.0 * r.sigma_coverage,
+            losses.join(", ")
+        ));
+    }
+    lines
+}
+
 impl DivesResult {
     /// The table.
     pub fn text(&self) -> String {
-        let mut lines = vec![
-            format!("bench dives ({} seeds)", self.seeds),
-            "scenario        seed   DR ATE m  Hippo ATE m  ratio  closures  false  recognised  within 1σ  lock losses: before → after m, recovered after m".to_string(),
-        ];
-        for r in &self.runs {
-            let losses: Vec<String> = r
-                .lock_losses
-                .iter()
-                .map(|l| {
-                    let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{:.0}", m.max(0.0)));
-                    format!("{:.1}→{:.1} ({rec})", l.error_before_m, l.error_after_m)
-                })
-                .collect();
-            lines.push(format!(
-                "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>8}  {:>5}  {:>5}/{:<5} {:>8.0}%  {}",
-                r.scenario,
-                r.seed,
-                r.dead_reckoning_ate_m,
-                r.hippo3d_ate_m,
-                r.ratio,
-                r.loop_closures,
-                r.false_closures,
-                r.views_recognised,
-                r.views,
-                100.0 * r.sigma_coverage,
-                losses.join(", ")
-            ));
-        }
+        let mut lines = vec![format!("bench dives ({} seeds)", self.seeds)];
+        lines.extend(table(&self.runs));
         let row = |name: &str, s: &RatioSummary| {
             format!(
                 "{name:<15} {} dives: median ratio {:.3}, worst {:.3}, {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %)",
@@ -462,11 +511,27 @@ mod tests {
                 error_after_m: 2.0,
                 recovered_after_m: recovered,
             }],
+            final_map_m: 0.5,
+            dead_reckoning_at_experiences_m: 1.0,
             sigma_coverage: 0.5,
         };
         let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
         let s = summarise(&runs.iter().collect::<Vec<_>>());
         assert_eq!((s.dives, s.median_ratio, s.worst_ratio), (4, 0.45, 0.9));
         assert_eq!((s.lock_losses, s.recovered_within_30m), (4, 2));
+    }
+
+    #[test]
+    fn the_final_map_is_scored_where_the_vehicle_was_when_each_experience_was_made() {
+        use nalgebra::Isometry3;
+        let at = |t: f64, x: f64| (t, Isometry3::translation(x, 0.0, 0.0));
+        // The vehicle moves 1 m/s north; the map's experiences were made at 1 s and 3 s, one of them 2 m off.
+        let truth: Vec<TimedPose> = (0..=40).map(|i| at(i as f64 * 0.1, i as f64 * 0.1)).collect();
+        let experiences = [at(1.0, 1.0), at(3.0, 5.0)];
+        // Dead reckoning 0.5 m off at 1 s and 1.5 m off at 3 s.
+        let dr_errors = [(1.0, 0.5), (3.0, 1.5)];
+        let (map, dr) = final_map_errors(&truth, &experiences, &dr_errors);
+        assert!((map - 2f64.sqrt()).abs() < 1e-9, "map {map}: RMS of 0 and 2 m");
+        assert!((dr - 1.25f64.sqrt()).abs() < 1e-9, "dead reckoning {dr}: RMS of 0.5 and 1.5 m");
     }
 }

@@ -10,6 +10,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use super::bench_dives::{self, DiveRun, DiveSteps};
 use super::eval::{self, Errors};
 use crate::config::ProgramParams;
 use crate::io::dive_log::DiveLog;
@@ -33,6 +34,19 @@ pub struct DemoResult {
     pub mcap_bytes: u64,
     /// See `mcap`.
     pub plot: PathBuf,
+    /// The dive scored as `hippo3d bench dives` scores its dives.
+    pub scored: DiveRun,
+}
+
+/// The scenario's `seed` (0 when it names none, as the simulator takes it).
+fn scenario_seed(scenario: &Path) -> Result<u64> {
+    let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
+    let table: toml::Table = text.parse().with_context(|| format!("parsing {}", scenario.display()))?;
+    match table.get("seed") {
+        None => Ok(0),
+        Some(toml::Value::Integer(n)) if *n >= 0 => Ok(*n as u64),
+        Some(other) => bail!("{}: seed must be a non-negative integer, not {other}", scenario.display()),
+    }
 }
 
 /// The simulator's binary: next to this one (a cargo build puts both in target/<profile>/), else on PATH.
@@ -81,9 +95,12 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     );
     let mcap = out.join("dive.mcap");
     let log = DiveLog::create(&mcap, &params.log).with_context(|| format!("creating {}", mcap.display()))?;
-    let mut sink = ReplayOutputs::new(None, Some(log), Some(bar));
+    let mut sink = (ReplayOutputs::new(None, Some(log), Some(bar)), DiveSteps::default());
     let options = ReplayOptions { frames: Some(dive.join("frames")), ..Default::default() };
     let (summary, output) = replay::replay(&dive.join("dive.tlog"), params, &options, &mut sink)?;
+    // The bench's row for this dive (`hippo3d bench dives`): the same scores as the evaluation's.
+    let name = scenario.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let scored = bench_dives::score_dive(&name, scenario_seed(scenario)?, &dive, &summary, &output, &sink.1)?;
     let est_path = out.join("hippo3d.tum");
     let dr_path = out.join("dead_reckoning.tum");
     tum::write_tum(&est_path, &output.published)?;
@@ -113,6 +130,7 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     );
     super::plot::trajectories(&plot, &title, &tracks).with_context(|| format!("writing {}", plot.display()))?;
     Ok(DemoResult {
+        scored,
         ate_ratio: hippo3d.ate_rmse_m / dead_reckoning.ate_rmse_m,
         dead_reckoning,
         hippo3d,
@@ -127,6 +145,10 @@ impl DemoResult {
     /// The demo's table: dead reckoning against Hippo 3D, and where the outputs are.
     pub fn text(&self, out: &Path) -> String {
         let (d, h) = (&self.dead_reckoning, &self.hippo3d);
+        let bench = std::iter::once("as hippo3d bench dives scores it:".to_string())
+            .chain(bench_dives::table(std::slice::from_ref(&self.scored)))
+            .collect::<Vec<_>>()
+            .join("\n");
         [
             String::new(),
             format!(
@@ -157,6 +179,7 @@ impl DemoResult {
                 self.replay.templates,
                 self.replay.views_recognised
             ),
+            bench,
             format!(
                 "plot: {}   trajectories: {}/hippo3d.tum, {}/dead_reckoning.tum",
                 self.plot.display(),
