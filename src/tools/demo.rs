@@ -38,14 +38,14 @@ pub struct DemoResult {
     pub scored: DiveRun,
 }
 
-/// The scenario's `seed` (0 when it names none, as the simulator takes it).
+/// The scenario's `seed` (the simulator requires one), which names the dive in the bench's row.
 fn scenario_seed(scenario: &Path) -> Result<u64> {
     let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
     let table: toml::Table = text.parse().with_context(|| format!("parsing {}", scenario.display()))?;
     match table.get("seed") {
-        None => Ok(0),
         Some(toml::Value::Integer(n)) if *n >= 0 => Ok(*n as u64),
         Some(other) => bail!("{}: seed must be a non-negative integer, not {other}", scenario.display()),
+        None => bail!("{}: the scenario names no seed", scenario.display()),
     }
 }
 
