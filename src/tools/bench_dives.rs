@@ -170,10 +170,10 @@ impl ReplaySink for DiveSteps {
 }
 
 /// The RMS of the experiences' distances from the truth when they were made, and of dead reckoning's errors
-/// (`dr_errors`, over time) at the same times, metres.
+/// (`dr_errors`, over time) at the same times, metres (NaN without experiences within the truth's time).
 fn final_map_errors(truth: &[TimedPose], experiences: &[TimedPose], dr_errors: &[(f64, f64)]) -> (f64, f64) {
     let pairs = eval::associate(truth, experiences, 0.05);
-    let rms = |v: Vec<f64>| (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let rms = |v: Vec<f64>| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
     let map = rms(pairs.iter().map(|(e, t)| (e.1.translation.vector - t.1.translation.vector).norm()).collect());
     let dr = rms(pairs.iter().filter_map(|(e, _)| error_at(dr_errors, e.0)).collect());
     (map, dr)
@@ -533,5 +533,7 @@ mod tests {
         let (map, dr) = final_map_errors(&truth, &experiences, &dr_errors);
         assert!((map - 2f64.sqrt()).abs() < 1e-9, "map {map}: RMS of 0 and 2 m");
         assert!((dr - 1.25f64.sqrt()).abs() < 1e-9, "dead reckoning {dr}: RMS of 0.5 and 1.5 m");
+        let (map, dr) = final_map_errors(&truth, &[], &dr_errors);
+        assert!(map.is_nan() && dr.is_nan(), "no map is no score, not 0 m");
     }
 }
