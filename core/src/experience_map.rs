@@ -412,8 +412,20 @@ impl ExperienceMap {
         if gate.depth_measured {
             apart.z = 0.0;
         }
-        let sigma = gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m);
-        apart.norm() <= gate.sigmas * sigma
+        apart.norm() <= self.closure_reach_m(gate)
+    }
+
+    /// How far from a recognised experience the estimate may be for a new loop closure or a re-anchoring to it:
+    /// `sigmas` × √(σ² + `closure_view_sigma_m`²) (at least `sigmas` × the floor), metres.
+    pub fn closure_reach_m(&self, gate: &ClosureGate) -> f64 {
+        gate.sigmas * gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m)
+    }
+
+    /// The position σ after a move to a recognised experience: the estimate's `sigma_m` fused with the
+    /// recognition's `closure_view_sigma_m` (as [`ExperienceMap::update`] fuses the pose), metres.
+    pub fn fused_sigma_m(&self, sigma_m: f64) -> f64 {
+        let view_sigma_m = self.params.closure_view_sigma_m;
+        (sigma_m * view_sigma_m) / sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE)
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.

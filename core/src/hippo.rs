@@ -486,7 +486,6 @@ impl Hippo3d {
             base_m: u.base_m,
             sigmas: u.max_closure_sigmas,
         };
-        let view_sigma_m = self.params.experience_map.closure_view_sigma_m;
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let published_before = map.current_experience().map_from_experience * current_from_body;
@@ -501,9 +500,7 @@ impl Hippo3d {
             }
             MapChange::Moved { from, to, new_link, body_in_to } => {
                 state.odom_at_experience = odom_now * body_in_to.inverse();
-                // The fused estimate's σ: the estimate's and the recognition's combined.
-                let fused_m = (sigma_m * view_sigma_m) / sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE);
-                state.sigma_growth_m = (fused_m - u.base_m).max(0.0);
+                state.sigma_growth_m = (map.fused_sigma_m(sigma_m) - u.base_m).max(0.0);
                 if new_link.is_some() {
                     events.push(MapEvent::NewLink { from, to });
                     let after = map.experiences()[to].map_from_experience * body_in_to;
@@ -563,7 +560,7 @@ impl Hippo3d {
         let before = map.current_experience().map_from_experience * current_from_body;
         let found = level_pose(state.position + fix.offset, yaw_of(&before.rotation));
         let jump_m = (found.translation.vector - before.translation.vector).norm();
-        let allowed = gate.sigmas * gate.sigma_m.hypot(map.params().closure_view_sigma_m).max(gate.base_m);
+        let allowed = map.closure_reach_m(&gate);
         let from = map.current();
         let tolerance = r.fix_tolerance_m;
         if gate.sigmas > 0.0 && jump_m > allowed {

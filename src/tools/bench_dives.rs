@@ -267,24 +267,24 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
     let options = ReplayOptions { frames: Some(dir.join("frames")), ..Default::default() };
     let mut steps = DiveSteps::default();
     let (summary, output) = replay::replay(&tlog, params, &options, &mut steps)?;
-    score_dive(name, seed, dir, &summary, &output, &steps)
+    let truth = tum::read_tum(&dir.join("truth.tum"))?;
+    score_dive(name, seed, &tlog, &truth, &summary, &output, &steps)
 }
 
-/// Scores a replay of the dive in `dir` (its `dive.tlog` and `truth.tum`), `steps` recorded by the replay's sink.
+/// Scores a replay of the dive `tlog` against its `truth`, `steps` recorded by the replay's sink.
 pub(crate) fn score_dive(
     name: &str,
     seed: u64,
-    dir: &Path,
+    tlog: &Path,
+    truth: &[TimedPose],
     summary: &replay::ReplaySummary,
     output: &replay::ReplayOutput,
     steps: &DiveSteps,
 ) -> Result<DiveRun> {
-    let tlog = dir.join("dive.tlog");
-    let truth = tum::read_tum(&dir.join("truth.tum"))?;
     let seconds =
         |poses: &[tum::Stamped]| -> Vec<TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
-    let dr = eval::evaluate("dead reckoning", &truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
-    let est = eval::evaluate("Hippo 3D", &truth, &seconds(&output.published), 0.05, 10.0)?;
+    let dr = eval::evaluate("dead reckoning", truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
+    let est = eval::evaluate("Hippo 3D", truth, &seconds(&output.published), 0.05, 10.0)?;
     let errors = &est.error_over_time;
     let false_closures = steps
         .closures_us
@@ -298,9 +298,9 @@ pub(crate) fn score_dive(
         })
         .count();
     let (final_map_m, dead_reckoning_at_experiences_m) =
-        final_map_errors(&truth, &steps.experiences, &dr.error_over_time);
+        final_map_errors(truth, &steps.experiences, &dr.error_over_time);
     let start_s = truth.first().map_or(0.0, |p| p.0);
-    let bytes = std::fs::read(&tlog)?;
+    let bytes = std::fs::read(tlog)?;
     let lock_losses = lock_losses(&bytes)
         .into_iter()
         .filter_map(|(t0, t1)| {
@@ -314,7 +314,7 @@ pub(crate) fn score_dive(
                 duration_s: t1 - t0,
                 error_before_m: before,
                 error_after_m: after,
-                recovered_after_m: recovered_at.map(|t| path_between(&truth, t1, t)),
+                recovered_after_m: recovered_at.map(|t| path_between(truth, t1, t)),
             })
         })
         .collect();
@@ -331,7 +331,7 @@ pub(crate) fn score_dive(
         lock_losses,
         final_map_m,
         dead_reckoning_at_experiences_m,
-        sigma_coverage: sigma_coverage(&truth, &steps.sigmas),
+        sigma_coverage: sigma_coverage(truth, &steps.sigmas),
     })
 }
 

@@ -100,7 +100,8 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     let (summary, output) = replay::replay(&dive.join("dive.tlog"), params, &options, &mut sink)?;
     // The bench's row for this dive (`hippo3d bench dives`): the same scores as the evaluation's.
     let name = scenario.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let scored = bench_dives::score_dive(&name, scenario_seed(scenario)?, &dive, &summary, &output, &sink.1)?;
+    let tlog = dive.join("dive.tlog");
+    let scored = bench_dives::score_dive(&name, scenario_seed(scenario)?, &tlog, &truth, &summary, &output, &sink.1)?;
     let est_path = out.join("hippo3d.tum");
     let dr_path = out.join("dead_reckoning.tum");
     tum::write_tum(&est_path, &output.published)?;
