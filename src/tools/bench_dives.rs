@@ -91,6 +91,13 @@ pub struct DiveRun {
     pub final_map_m: f64,
     /// See `final_map_m`.
     pub dead_reckoning_at_experiences_m: f64,
+    /// The ratio no loop-closing method can beat online on this dive: that of an estimate that is dead reckoning
+    /// until Hippo 3D's first loop closure (there is nothing to close before) and exact after it (NaN without a
+    /// closure).
+    pub first_pass_floor_ratio: f64,
+    /// Hippo 3D's ATE over dead reckoning's from the first loop closure on: how much the map helps once it can
+    /// (NaN without a closure).
+    pub ratio_after_first_closure: f64,
     /// How honest the published σ is: the fraction of (step, horizontal axis) pairs whose true error along the
     /// axis is within the step's one-sigma position uncertainty (≈ 0.68 for an honest Gaussian σ).
     pub sigma_coverage: f64,
@@ -107,6 +114,10 @@ pub struct RatioSummary {
     pub worst_ratio: f64,
     /// False closures in all.
     pub false_closures: usize,
+    /// Median of the dives' `first_pass_floor_ratio` and of their `ratio_after_first_closure` (NaNs left out).
+    pub median_first_pass_floor_ratio: f64,
+    /// See `median_first_pass_floor_ratio`.
+    pub median_ratio_after_first_closure: f64,
     /// Mean of the dives' `sigma_coverage`.
     pub sigma_coverage: f64,
     /// Lock losses, and how many recovered within 30 m of travel.
@@ -177,6 +188,27 @@ fn final_map_errors(truth: &[TimedPose], experiences: &[TimedPose], dr_errors: &
     let map = rms(pairs.iter().map(|(e, t)| (e.1.translation.vector - t.1.translation.vector).norm()).collect());
     let dr = rms(pairs.iter().filter_map(|(e, _)| error_at(dr_errors, e.0)).collect());
     (map, dr)
+}
+
+/// The RMS of `errors` (time, error) over all of them, and over those at or after `from`, metres (NaN for none).
+fn rms_from(errors: &[(f64, f64)], from: f64) -> (f64, f64) {
+    let rms = |v: &mut dyn Iterator<Item = f64>| {
+        let (sum, n) = v.fold((0.0, 0usize), |(s, n), e| (s + e * e, n + 1));
+        (sum / n as f64).sqrt()
+    };
+    let before = rms(&mut errors.iter().map(|&(t, e)| if t < from { e } else { 0.0 }));
+    let after = rms(&mut errors.iter().filter(|&&(t, _)| t >= from).map(|&(_, e)| e));
+    (before, after)
+}
+
+/// The first-pass floor and the ratio after the first closure (see [`DiveRun`]): `dr` and `est` are the errors
+/// over time, `first_closure` the time of the first loop closure, seconds.
+fn first_pass_scores(dr: &[(f64, f64)], est: &[(f64, f64)], first_closure: Option<f64>) -> (f64, f64) {
+    let Some(t) = first_closure else { return (f64::NAN, f64::NAN) };
+    let (dr_before, dr_after) = rms_from(dr, t);
+    let (_, est_after) = rms_from(est, t);
+    let dr_all = rms_from(dr, f64::NEG_INFINITY).1;
+    (dr_before / dr_all, est_after / dr_after)
 }
 
 /// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ.
@@ -299,6 +331,9 @@ pub(crate) fn score_dive(
         .count();
     let (final_map_m, dead_reckoning_at_experiences_m) =
         final_map_errors(truth, &steps.experiences, &dr.error_over_time);
+    let first_closure = steps.closures_us.first().map(|t| *t as f64 * 1e-6);
+    let (first_pass_floor_ratio, ratio_after_first_closure) =
+        first_pass_scores(&dr.error_over_time, errors, first_closure);
     let start_s = truth.first().map_or(0.0, |p| p.0);
     let bytes = std::fs::read(tlog)?;
     let lock_losses = lock_losses(&bytes)
@@ -331,6 +366,8 @@ pub(crate) fn score_dive(
         lock_losses,
         final_map_m,
         dead_reckoning_at_experiences_m,
+        first_pass_floor_ratio,
+        ratio_after_first_closure,
         sigma_coverage: sigma_coverage(truth, &steps.sigmas),
     })
 }
@@ -346,6 +383,11 @@ pub(crate) fn median_and_worst(mut ratios: Vec<f64>) -> (f64, f64) {
     (median, ratios.last().copied().unwrap_or(f64::NAN))
 }
 
+/// The median of the numbers among `values` (NaN for none).
+fn median_of(values: impl Iterator<Item = f64>) -> f64 {
+    median_and_worst(values.filter(|v| !v.is_nan()).collect()).0
+}
+
 fn summarise(runs: &[&DiveRun]) -> RatioSummary {
     let (median, worst) = median_and_worst(runs.iter().map(|r| r.ratio).collect());
     let losses: Vec<&LockLoss> = runs.iter().flat_map(|r| &r.lock_losses).collect();
@@ -354,6 +396,8 @@ fn summarise(runs: &[&DiveRun]) -> RatioSummary {
         median_ratio: median,
         worst_ratio: worst,
         false_closures: runs.iter().map(|r| r.false_closures).sum(),
+        median_first_pass_floor_ratio: median_of(runs.iter().map(|r| r.first_pass_floor_ratio)),
+        median_ratio_after_first_closure: median_of(runs.iter().map(|r| r.ratio_after_first_closure)),
         sigma_coverage: runs.iter().map(|r| r.sigma_coverage).sum::<f64>() / runs.len().max(1) as f64,
         lock_losses: losses.len(),
         recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),
@@ -404,7 +448,7 @@ pub fn run(
 
 /// The table's header and one row per dive.
 pub fn table(runs: &[DiveRun]) -> Vec<String> {
-    let mut lines = vec!["scenario        seed   DR ATE m  Hippo ATE m  ratio  map m (DR)   closures  false  recognised  within 1σ  lock losses: before → after m, recovered after m".to_string()];
+    let mut lines = vec!["scenario        seed   DR ATE m  Hippo ATE m  ratio  floor  after 1st  map m (DR)   closures  false  recognised  within 1σ  lock losses: before → after m, recovered after m".to_string()];
     for r in runs {
         let losses: Vec<String> = r
             .lock_losses
@@ -415,12 +459,14 @@ pub fn table(runs: &[DiveRun]) -> Vec<String> {
             })
             .collect();
         lines.push(format!(
-            "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>5.2} ({:.2})  {:>8}  {:>5}  {:>5}/{:<5} {:>8.0}%  {}",
+            "{:<15} {:>4}  {:>9.2}  {:>11.2}  {:>5.3}  {:>5.3}  {:>9.3}  {:>5.2} ({:.2})  {:>8}  {:>5}  {:>5}/{:<5} {:>8.0}%  {}",
             r.scenario,
             r.seed,
             r.dead_reckoning_ate_m,
             r.hippo3d_ate_m,
             r.ratio,
+            r.first_pass_floor_ratio,
+            r.ratio_after_first_closure,
             r.final_map_m,
             r.dead_reckoning_at_experiences_m,
             r.loop_closures,
@@ -441,8 +487,8 @@ impl DivesResult {
         lines.extend(table(&self.runs));
         let row = |name: &str, s: &RatioSummary| {
             format!(
-                "{name:<15} {} dives: median ratio {:.3}, worst {:.3}, {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %)",
-                s.dives, s.median_ratio, s.worst_ratio, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage
+                "{name:<15} {} dives: median ratio {:.3}, worst {:.3} (median first-pass floor {:.3}, after the first closure {:.3}), {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %)",
+                s.dives, s.median_ratio, s.worst_ratio, s.median_first_pass_floor_ratio, s.median_ratio_after_first_closure, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage
             )
         };
         lines.push(row("all", &self.summary.all));
@@ -513,12 +559,30 @@ mod tests {
             }],
             final_map_m: 0.5,
             dead_reckoning_at_experiences_m: 1.0,
+            first_pass_floor_ratio: 0.2,
+            ratio_after_first_closure: ratio,
             sigma_coverage: 0.5,
         };
         let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
         let s = summarise(&runs.iter().collect::<Vec<_>>());
         assert_eq!((s.dives, s.median_ratio, s.worst_ratio), (4, 0.45, 0.9));
         assert_eq!((s.lock_losses, s.recovered_within_30m), (4, 2));
+    }
+
+    #[test]
+    fn the_first_pass_floor_is_dead_reckoning_until_the_first_closure() {
+        // Dead reckoning 1 m off for 2 s, then 3 m off for 2 s; the estimate is dead reckoning until its first
+        // closure at 2 s, then 1 m off.
+        let dr: Vec<(f64, f64)> = (0..4).map(|i| (i as f64, if i < 2 { 1.0 } else { 3.0 })).collect();
+        let est: Vec<(f64, f64)> = (0..4).map(|i| (i as f64, 1.0)).collect();
+        let (floor, after) = first_pass_scores(&dr, &est, Some(2.0));
+        assert!(
+            (floor - (2.0f64 / 20.0).sqrt()).abs() < 1e-12,
+            "floor {floor}: RMS of 1, 1, 0, 0 over RMS of 1, 1, 3, 3"
+        );
+        assert!((after - 1.0 / 3.0).abs() < 1e-12, "after {after}");
+        let (floor, after) = first_pass_scores(&dr, &est, None);
+        assert!(floor.is_nan() && after.is_nan(), "no closure: nothing to score");
     }
 
     #[test]
