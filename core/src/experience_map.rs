@@ -108,6 +108,9 @@ pub enum MapChange {
         /// Where the body now is relative to `to`, yaw-only: the estimate fused with the recognition
         /// ([`ExperienceMap::update`]).
         body_in_to: Isometry3<f64>,
+        /// One-sigma position uncertainty of the fused estimate, metres: the estimate's σ fused with the
+        /// recognition's, widened by how far apart the view's experiences that could explain it are.
+        sigma_m: f64,
     },
 }
 
@@ -358,15 +361,14 @@ impl ExperienceMap {
                     return MapChange::None;
                 }
                 let from = self.current;
-                let seen = self.experiences[id].map_from_experience.inverse() * estimate;
-                let body_in_to = self.fuse_recognition(&seen, &gate);
+                let (body_in_to, sigma_m) = self.fuse_recognition(view.unwrap_or_default(), id, &estimate, &gate);
                 let new_link = if self.linked(from, id) {
                     None
                 } else {
                     Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us))
                 };
                 self.current = id;
-                MapChange::Moved { from, to: id, new_link, body_in_to }
+                MapChange::Moved { from, to: id, new_link, body_in_to, sigma_m }
             }
             _ => {
                 let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us);
@@ -382,9 +384,26 @@ impl ExperienceMap {
         e.links_out.iter().chain(&e.links_in).any(|&l| self.links[l].from == b || self.links[l].to == b)
     }
 
-    /// The body's pose in a recognised experience: the estimate's (`seen`, yaw-only) fused with the recognition's
-    /// "at the experience" (see [`ExperienceMap::update`]).
-    fn fuse_recognition(&self, seen: &Isometry3<f64>, gate: &ClosureGate) -> Isometry3<f64> {
+    /// Where the body is after recognising `view` at experience `to` (the pose cells' choice), relative to `to`
+    /// (yaw-only), and the σ of that, metres.
+    ///
+    /// A view is recognised over a stretch of the site, so the recognition says "at one of this view's
+    /// experiences, within `closure_view_sigma_m`": a mixture, one Gaussian per experience of the view that the
+    /// gate allows. Its product with the estimate (σ the estimate's) is a mixture of the per-experience fusions
+    /// (the estimate's offset from experience i scaled by σ_view² / (σ_view² + σ²)), each weighted by how likely
+    /// the estimate makes experience i. The body is put at that mixture's mean; its σ is the fused σ widened by
+    /// the spread of the fusions around the mean (horizontal). A certain estimate weighs only the experiences
+    /// next to it, so this is the fusion with the nearest one; an uncertain one (after lost motion) is not
+    /// pulled to whichever experience of a long-recognised view happens to lie next to its error, but to where
+    /// the view's experiences put it, with the σ that leaves. Depth is kept when it is measured; the heading is
+    /// fused with `to`'s by `closure_view_sigma_yaw_rad`.
+    fn fuse_recognition(
+        &self,
+        view: usize,
+        to: usize,
+        estimate: &Isometry3<f64>,
+        gate: &ClosureGate,
+    ) -> (Isometry3<f64>, f64) {
         let keep = |sigma: f64, view_sigma: f64| {
             let (s2, v2) = (sigma * sigma, view_sigma * view_sigma);
             if s2 + v2 > 0.0 {
@@ -393,12 +412,48 @@ impl ExperienceMap {
                 1.0
             }
         };
-        let w = keep(gate.sigma_m, self.params.closure_view_sigma_m);
-        let w_yaw = keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad);
-        let t = seen.translation.vector;
-        let w_z = if gate.depth_measured { 1.0 } else { w };
-        let yaw = w_yaw * yaw_of(&seen.rotation);
-        level_pose(Vector3::new(w * t.x, w * t.y, w_z * t.z), yaw)
+        let view_sigma_m = self.params.closure_view_sigma_m;
+        let w = keep(gate.sigma_m, view_sigma_m);
+        let total_var = (gate.sigma_m * gate.sigma_m + view_sigma_m * view_sigma_m).max(f64::MIN_POSITIVE);
+        let at = estimate.translation.vector;
+        let apart = |id: usize| {
+            let mut d = at - self.experiences[id].map_from_experience.translation.vector;
+            if gate.depth_measured {
+                d.z = 0.0;
+            }
+            d
+        };
+        let fused = |id: usize| {
+            let d = apart(id);
+            let e = self.experiences[id].map_from_experience.translation.vector;
+            let z = if gate.depth_measured { at.z } else { e.z + w * d.z };
+            Vector3::new(e.x + w * d.x, e.y + w * d.y, z)
+        };
+        let mut explaining: Vec<usize> = self
+            .by_view
+            .get(&view)
+            .into_iter()
+            .flatten()
+            .copied()
+            .filter(|&id| id != to && self.closure_plausible(id, estimate, gate))
+            .collect();
+        explaining.push(to);
+        let nearest = explaining.iter().map(|&id| apart(id).norm_squared()).fold(f64::INFINITY, f64::min);
+        let weighted: Vec<(f64, Vector3<f64>)> = explaining
+            .iter()
+            .map(|&id| ((-(apart(id).norm_squared() - nearest) / (2.0 * total_var)).exp(), fused(id)))
+            .collect();
+        let weight: f64 = weighted.iter().map(|(wi, _)| wi).sum();
+        let mean = weighted.iter().fold(Vector3::zeros(), |acc, (wi, m)| acc + m * *wi) / weight;
+        let spread_var = weighted.iter().map(|(wi, m)| wi * (m - mean).xy().norm_squared()).sum::<f64>() / weight;
+        let fused_sigma_m = (gate.sigma_m * view_sigma_m) / gate.sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE);
+        let sigma_m = fused_sigma_m.hypot(spread_var.sqrt());
+
+        let map_from_to = &self.experiences[to].map_from_experience;
+        let seen_yaw = yaw_of(&(map_from_to.inverse() * estimate).rotation);
+        let yaw =
+            yaw_of(&map_from_to.rotation) + keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad) * seen_yaw;
+        (map_from_to.inverse() * level_pose(mean, yaw), sigma_m)
     }
 
     /// Whether re-using experience `id` is plausible: an experience already linked to the current one always is;
@@ -419,13 +474,6 @@ impl ExperienceMap {
     /// `sigmas` × √(σ² + `closure_view_sigma_m`²) (at least `sigmas` × the floor), metres.
     pub fn closure_reach_m(&self, gate: &ClosureGate) -> f64 {
         gate.sigmas * gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m)
-    }
-
-    /// The position σ after a move to a recognised experience: the estimate's `sigma_m` fused with the
-    /// recognition's `closure_view_sigma_m` (as [`ExperienceMap::update`] fuses the pose), metres.
-    pub fn fused_sigma_m(&self, sigma_m: f64) -> f64 {
-        let view_sigma_m = self.params.closure_view_sigma_m;
-        (sigma_m * view_sigma_m) / sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE)
     }
 
     /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.

@@ -132,3 +132,54 @@ fn quaternion_yaw_averaging_is_sign_flip_invariant() {
     assert!((yaw_of(&flip(tilted)) - 1.0).abs() < 1e-12);
     assert_eq!(circular_mean(&[0.0, std::f64::consts::PI]), None);
 }
+
+/// A view recognised along 5 m of path (six experiences of one view cell, 1 m apart on x), and an estimate at
+/// x = 5.8 m that has just moved to the last of them. Returns where the body is put (x, metres) and its σ.
+fn recognise_along_a_stretch(sigma_m: f64) -> (f64, f64) {
+    use hippo3d_core::experience_map::{ClosureGate, MapChange};
+    let cell = |x_m: f64| CellCoord { x: 2.0 * x_m, ..CELL };
+    let mut map = ExperienceMap::new(
+        &params(),
+        [41, 41, 11, 36],
+        [0.5, 0.25, 10f64.to_radians()],
+        level_pose(Vector3::new(-1.0, 0.0, 0.0), 0.0),
+        cell(-1.0),
+        None,
+        0,
+    );
+    let mut current = 0;
+    for k in 0..6 {
+        let (id, _) = map.extend(current, Isometry3::translation(1.0, 0.0, 0.0), cell(k as f64), Some(0), 0);
+        current = id;
+    }
+    // The estimate reached x = 5.8 m by another branch (its own view), with nothing measured of the loop between.
+    let (elsewhere, _) = map.extend(0, Isometry3::translation(6.8, 0.0, 0.0), cell(14.0), Some(1), 0);
+    map.set_current(elsewhere);
+    let gate = ClosureGate { path_m: 0.0, sigma_m, yaw_sigma_rad: 0.0, depth_measured: true, base_m: 0.2, sigmas: 4.0 };
+    match map.update(cell(5.0), Some(0), &Isometry3::identity(), 0, gate) {
+        MapChange::Moved { to, body_in_to, sigma_m, .. } => {
+            assert_eq!(to, current, "the pose cells chose the last experience of the view");
+            let at = map.experiences()[to].map_from_experience * body_in_to;
+            (at.translation.vector.x, sigma_m)
+        }
+        other => panic!("expected a move to the recognised view, got {other:?}"),
+    }
+}
+
+/// A certain estimate is the fusion with the experience next to it (the others are unlikely); an estimate made
+/// uncertain by lost motion is not pulled onto whichever experience of a long-recognised view lies next to its
+/// error, but to where the view's experiences put it, with the σ that leaves.
+#[test]
+fn a_view_seen_along_a_stretch_places_an_uncertain_estimate_among_its_experiences() {
+    let (x, sigma) = recognise_along_a_stretch(0.2);
+    let nearest_fusion = 5.0 + 0.8 / (1.0 + 0.2f64.powi(2));
+    assert!(
+        (x - nearest_fusion).abs() < 0.02,
+        "certain: x {x:.3} m, the fusion with the nearest {nearest_fusion:.3} m"
+    );
+    assert!(sigma < 0.2, "certain: σ {sigma:.3} m");
+
+    let (x, sigma) = recognise_along_a_stretch(5.0);
+    assert!(x > 2.0 && x < 4.0, "uncertain: x {x:.2} m should be among the view's experiences (0–5 m), not at 5 m");
+    assert!(sigma > 1.4 && sigma < 2.5, "uncertain: σ {sigma:.2} m should be about the stretch's spread (1.7 m)");
+}

@@ -129,9 +129,11 @@ fn without_a_map_a_new_dive_starts_one() {
     assert!(outputs.iter().all(|o| o.on_map));
 }
 
-/// A loss of bottom lock whose motion is lost (8 s at 0.4 m/s, as a real DVL driver loses it): the estimate falls
-/// 3 m behind. Views of the mapped places then agree on where the vehicle is, and re-anchor it there within a couple
-/// of metres of travel, without waiting for the view injections to drag the pose-cell packet 6 cells back.
+/// A loss of bottom lock whose motion is lost (8 s at 0.4 m/s, as a real DVL driver loses it): 3.2 m of motion are
+/// never measured. The views of the mapped places seen meanwhile already pull the estimate part of the way (each
+/// recognition is fused with the estimate by its σ, which the lost motion has grown), and once they agree on where
+/// the vehicle is they re-anchor it there: within a couple of metres of travel, more than half of the lost motion
+/// is recovered, without waiting for the view injections to drag the pose-cell packet 6 cells back.
 #[test]
 fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
     let run_with = |reanchor_sigma_m: f64| {
@@ -154,6 +156,7 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
     let (_, later_without) = run_with(0.0);
     eprintln!("after the loss {just_after:.2} m; 2 m later {later:.2} m (without re-anchoring {later_without:.2} m)");
     assert!(just_after > 2.0, "the loss puts the estimate {just_after:.2} m off");
-    assert!(later < 0.5 * just_after, "2 m of travel later the estimate is still {later:.2} m off");
+    let lost_m = 8.0 * 0.4;
+    assert!(later < 0.5 * lost_m, "2 m of travel later the estimate is still {later:.2} m off");
     assert!(later < later_without - 0.5, "re-anchoring helps: {later:.2} m against {later_without:.2} m");
 }
