@@ -325,11 +325,13 @@ impl ExperienceMap {
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_threshold_cells`); where the body is relative to it comes from geometry the view injections cannot
     /// bias. The estimate (the current experience composed with the odometry since it) is fused with what the
-    /// recognition says, that the body is at the recognised experience within `closure_view_sigma_m` and
-    /// `closure_view_sigma_yaw_rad`: the estimate's offset from the experience is scaled by
-    /// σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is measured), so
-    /// an uncertain estimate is pulled to the place and a certain one is hardly moved. That holds for every move to
-    /// an existing experience, along an existing link or not; a loop closure's new link carries the fused pose.
+    /// recognition says, that the body is at one of the view's experiences within `closure_view_sigma_m` (and at
+    /// the chosen one's heading within `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it
+    /// is scaled by σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is
+    /// measured), and the fusions are weighted by how likely the estimate makes each experience
+    /// (`fuse_recognition`). So an uncertain estimate is pulled to where the view puts it and a
+    /// certain one is hardly moved. That holds for every move to an existing experience, along an existing link or
+    /// not; a loop closure's new link carries the fused pose.
     pub fn update(
         &mut self,
         cell: CellCoord,
@@ -361,7 +363,7 @@ impl ExperienceMap {
                     return MapChange::None;
                 }
                 let from = self.current;
-                let (body_in_to, sigma_m) = self.fuse_recognition(view.unwrap_or_default(), id, &estimate, &gate);
+                let (body_in_to, sigma_m) = self.fuse_recognition(view, id, &estimate, &gate);
                 let new_link = if self.linked(from, id) {
                     None
                 } else {
@@ -399,7 +401,7 @@ impl ExperienceMap {
     /// fused with `to`'s by `closure_view_sigma_yaw_rad`.
     fn fuse_recognition(
         &self,
-        view: usize,
+        view: Option<usize>,
         to: usize,
         estimate: &Isometry3<f64>,
         gate: &ClosureGate,
@@ -429,9 +431,8 @@ impl ExperienceMap {
             let z = if gate.depth_measured { at.z } else { e.z + w * d.z };
             Vector3::new(e.x + w * d.x, e.y + w * d.y, z)
         };
-        let mut explaining: Vec<usize> = self
-            .by_view
-            .get(&view)
+        let mut explaining: Vec<usize> = view
+            .and_then(|v| self.by_view.get(&v))
             .into_iter()
             .flatten()
             .copied()

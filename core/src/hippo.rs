@@ -498,9 +498,9 @@ impl Hippo3d {
                 events.push(MapEvent::NewExperience { id, view: self.active_view });
                 events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
             }
-            MapChange::Moved { from, to, new_link, body_in_to, sigma_m } => {
+            MapChange::Moved { from, to, new_link, body_in_to, sigma_m: fused_sigma_m } => {
                 state.odom_at_experience = odom_now * body_in_to.inverse();
-                state.sigma_growth_m = (sigma_m - u.base_m).max(0.0);
+                state.sigma_growth_m = (fused_sigma_m - u.base_m).max(0.0);
                 if new_link.is_some() {
                     events.push(MapEvent::NewLink { from, to });
                     let after = map.experiences()[to].map_from_experience * body_in_to;
