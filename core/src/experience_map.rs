@@ -447,8 +447,8 @@ impl ExperienceMap {
         let weight: f64 = weighted.iter().map(|(wi, _)| wi).sum();
         let mean = weighted.iter().fold(Vector3::zeros(), |acc, (wi, m)| acc + m * *wi) / weight;
         let spread_var = weighted.iter().map(|(wi, m)| wi * (m - mean).xy().norm_squared()).sum::<f64>() / weight;
-        let fused_sigma_m = (gate.sigma_m * view_sigma_m) / gate.sigma_m.hypot(view_sigma_m).max(f64::MIN_POSITIVE);
-        let sigma_m = fused_sigma_m.hypot(spread_var.sqrt());
+        // The fused σ: σ² · σ_view² / (σ² + σ_view²) = σ² · w.
+        let sigma_m = (gate.sigma_m * w.sqrt()).hypot(spread_var.sqrt());
 
         let map_from_to = &self.experiences[to].map_from_experience;
         let seen_yaw = yaw_of(&(map_from_to.inverse() * estimate).rotation);

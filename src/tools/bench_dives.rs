@@ -184,31 +184,24 @@ impl ReplaySink for DiveSteps {
 /// (`dr_errors`, over time) at the same times, metres (NaN without experiences within the truth's time).
 fn final_map_errors(truth: &[TimedPose], experiences: &[TimedPose], dr_errors: &[(f64, f64)]) -> (f64, f64) {
     let pairs = eval::associate(truth, experiences, 0.05);
-    let rms = |v: Vec<f64>| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
-    let map = rms(pairs.iter().map(|(e, t)| (e.1.translation.vector - t.1.translation.vector).norm()).collect());
-    let dr = rms(pairs.iter().filter_map(|(e, _)| error_at(dr_errors, e.0)).collect());
+    let map = rms(pairs.iter().map(|(e, t)| (e.1.translation.vector - t.1.translation.vector).norm()));
+    let dr = rms(pairs.iter().filter_map(|(e, _)| error_at(dr_errors, e.0)));
     (map, dr)
 }
 
-/// The RMS of `errors` (time, error) over all of them, and over those at or after `from`, metres (NaN for none).
-fn rms_from(errors: &[(f64, f64)], from: f64) -> (f64, f64) {
-    let rms = |v: &mut dyn Iterator<Item = f64>| {
-        let (sum, n) = v.fold((0.0, 0usize), |(s, n), e| (s + e * e, n + 1));
-        (sum / n as f64).sqrt()
-    };
-    let before = rms(&mut errors.iter().map(|&(t, e)| if t < from { e } else { 0.0 }));
-    let after = rms(&mut errors.iter().filter(|&&(t, _)| t >= from).map(|&(_, e)| e));
-    (before, after)
+/// The root mean square of `values` (NaN for none).
+fn rms(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(sum, n), v| (sum + v * v, n + 1));
+    (sum / n as f64).sqrt()
 }
 
 /// The first-pass floor and the ratio after the first closure (see [`DiveRun`]): `dr` and `est` are the errors
-/// over time, `first_closure` the time of the first loop closure, seconds.
+/// over time (time, error), `first_closure` the time of the first loop closure, seconds.
 fn first_pass_scores(dr: &[(f64, f64)], est: &[(f64, f64)], first_closure: Option<f64>) -> (f64, f64) {
     let Some(t) = first_closure else { return (f64::NAN, f64::NAN) };
-    let (dr_before, dr_after) = rms_from(dr, t);
-    let (_, est_after) = rms_from(est, t);
-    let dr_all = rms_from(dr, f64::NEG_INFINITY).1;
-    (dr_before / dr_all, est_after / dr_after)
+    let from_closure = |errors: &[(f64, f64)]| rms(errors.iter().filter(|(te, _)| *te >= t).map(|(_, e)| *e));
+    let floor = rms(dr.iter().map(|&(te, e)| if te < t { e } else { 0.0 })) / rms(dr.iter().map(|(_, e)| *e));
+    (floor, from_closure(est) / from_closure(dr))
 }
 
 /// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ.
