@@ -30,9 +30,9 @@ fn closed_ring(n: usize) -> ExperienceMap {
     let measured = level_pose(Vector3::new(1.01, 0.0, 0.001), turn + 10f64.to_radians() / n as f64);
     let mut current = 0;
     for _ in 1..n {
-        current = map.extend(current, measured, CELL, None, 0).0;
+        current = map.extend(current, measured, CELL, None, 0, 0.0).0;
     }
-    map.close_loop(current, 0, level_pose(Vector3::new(1.0, 0.0, 0.0), turn), 0);
+    map.close_loop(current, 0, level_pose(Vector3::new(1.0, 0.0, 0.0), turn), 0, 0.0);
     map
 }
 

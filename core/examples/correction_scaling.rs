@@ -135,12 +135,12 @@ fn ring(params: &Params, n: usize, max_steps: usize) -> (Row, Vec<f64>) {
     for _ in 1..n {
         pose *= step;
         truth.push(pose.translation.vector);
-        current = map.extend(current, measured(&mut rng, &step, bias), CELL, None, 0).0;
+        current = map.extend(current, measured(&mut rng, &step, bias), CELL, None, 0, 0.0).0;
     }
     // Back at the start: the last experience is one true step before the first.
     let rms_before_m = rms(&map, &truth);
     let t0 = Instant::now();
-    map.close_loop(current, 0, step, 0);
+    map.close_loop(current, 0, step, 0, 0.0);
     let mut times = Vec::new();
     let (steps, converged) = settle(&mut map, &mut times, max_steps);
     let total_s = t0.elapsed().as_secs_f64();
@@ -159,7 +159,7 @@ fn survey(params: &Params, n: usize, max_steps: usize) -> (Row, Vec<f64>) {
     let mut add = |map: &mut ExperienceMap, truth: &mut Vec<Isometry3<f64>>, from: usize, to: Isometry3<f64>| {
         let step = truth[from].inverse() * to;
         truth.push(to);
-        map.extend(from, measured(&mut rng, &step, bias), CELL, None, 0).0
+        map.extend(from, measured(&mut rng, &step, bias), CELL, None, 0, 0.0).0
     };
     let mut current = 0;
     let mut crossings = Vec::new();
@@ -205,7 +205,7 @@ fn survey(params: &Params, n: usize, max_steps: usize) -> (Row, Vec<f64>) {
                 at = add(&mut map, &mut truth, at, p);
             } else {
                 let from_to = truth[at].inverse() * truth[target];
-                map.close_loop(at, target, from_to, 0);
+                map.close_loop(at, target, from_to, 0, 0.0);
                 at = target;
             }
             map.correct();

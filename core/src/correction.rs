@@ -10,8 +10,10 @@
 //!   y ← y + L⁻¹ F(y), L the graph Laplacian (each experience's link count on the diagonal, −1 per link off it)
 //!   with the anchor fixed; F's Jacobian is −L weighted by the cosines of the residuals, so the iteration contracts
 //!   by about (residual)²/2 per round.
-//! - Given the yaws, positions satisfy L t = c, c the links' offsets rotated by the yaws: one linear solve of
-//!   L δ = c − L t.
+//! - Given the yaws, positions satisfy L_w t = c, L_w the Laplacian with each link weighted by its position weight
+//!   ([`Link::position_weight`]: a link across motion the DVL did not measure is weak) and c the links' weighted
+//!   offsets rotated by the yaws: one linear solve of L_w δ = c − L_w t. (Eq. 10 weighs every link alike; its
+//!   sweeps here weigh positions the same way, so both reach this fixed point.)
 //! - Each solve is conjugate gradients preconditioned by the odometry tree: every experience but the anchor was made
 //!   by a link from an older one (its first incoming link), so those links form a spanning tree in which a parent's
 //!   id is below its children's. The preconditioner M is L without the off-diagonal entries of the other links (the
@@ -77,9 +79,9 @@ enum Stage {
     YawSolve,
     /// y += δ.
     YawUpdate,
-    /// c − L t into a fresh solver's right-hand side.
+    /// c − L_w t into a fresh solver's right-hand side.
     PositionResidual,
-    /// L δ = c − L t.
+    /// L_w δ = c − L_w t.
     PositionSolve,
     /// t += δ.
     PositionUpdate,
@@ -114,6 +116,8 @@ struct Term {
     t_ft: [f64; 3],
     d_tf: f64,
     t_tf: [f64; 3],
+    /// The link's position weight ([`Link::position_weight`]); yaw is not weighted.
+    weight: f64,
 }
 
 /// Conjugate gradients on L x = r with the tree preconditioner, on `lanes` independent right-hand sides (1 for yaw,
@@ -182,7 +186,52 @@ struct Graph {
     degree: Vec<f64>,
     /// The tree factor's pivots.
     pivot: Vec<f64>,
+    /// The same for position, whose links are weighted ([`Link::position_weight`]): the sum of the weights of each
+    /// experience's links, the weight of its tree link (the anchor's is unused) and the weighted tree factor.
+    position_degree: Vec<f64>,
+    tree_weight: Vec<f64>,
+    position_pivot: Vec<f64>,
     terms: Vec<Term>,
+}
+
+impl Graph {
+    /// The Laplacian that a solve on `lanes` right-hand sides uses: yaw's (1 lane) counts links, position's
+    /// (3 lanes) weighs them.
+    fn laplacian(&self, lanes: usize) -> Laplacian<'_> {
+        if lanes == 1 {
+            Laplacian { degree: &self.degree, pivot: &self.pivot, tree_weight: None, weighted: false }
+        } else {
+            Laplacian {
+                degree: &self.position_degree,
+                pivot: &self.position_pivot,
+                tree_weight: Some(&self.tree_weight),
+                weighted: true,
+            }
+        }
+    }
+}
+
+/// A Laplacian of the snapshot's graph and its tree factor (see [`Graph::laplacian`]).
+struct Laplacian<'a> {
+    degree: &'a [f64],
+    pivot: &'a [f64],
+    /// The off-diagonal magnitude of each experience's tree link (1 when links are not weighted).
+    tree_weight: Option<&'a [f64]>,
+    weighted: bool,
+}
+
+impl Laplacian<'_> {
+    fn tree_weight(&self, i: usize) -> f64 {
+        self.tree_weight.map_or(1.0, |w| w[i])
+    }
+
+    fn weight(&self, term: &Term) -> f64 {
+        if self.weighted {
+            term.weight
+        } else {
+            1.0
+        }
+    }
 }
 
 /// A correction under way (see the module documentation).
@@ -191,6 +240,8 @@ pub struct Correction {
     /// Experiences and links in the snapshot.
     n: usize,
     m: usize,
+    /// `experience_map.link_sigma_m` for the links' position weights, metres.
+    link_sigma_m: f64,
     stage: Stage,
     cursor: usize,
     graph: Graph,
@@ -216,18 +267,22 @@ pub(crate) enum Progress {
 }
 
 impl Correction {
-    /// A correction of the map as it is now.
-    pub(crate) fn new(experiences: &[Experience], links: &[Link]) -> Self {
+    /// A correction of the map as it is now; `link_sigma_m` weighs the links' positions ([`Link::position_weight`]).
+    pub(crate) fn new(experiences: &[Experience], links: &[Link], link_sigma_m: f64) -> Self {
         let n = experiences.len();
         Self {
             n,
             m: links.len(),
+            link_sigma_m,
             stage: Stage::SnapshotNodes,
             cursor: 1,
             graph: Graph {
                 parent: vec![0; n],
                 degree: vec![0.0; n],
                 pivot: vec![0.0; n],
+                position_degree: vec![0.0; n],
+                tree_weight: vec![1.0; n],
+                position_pivot: vec![0.0; n],
                 terms: Vec::with_capacity(links.len()),
             },
             yaw: vec![0.0; n],
@@ -330,7 +385,9 @@ impl Correction {
             let t = e.map_from_experience.translation.vector;
             self.yaw[i] = yaw_of(&e.map_from_experience.rotation);
             self.position[i] = [t.x, t.y, t.z];
-            self.graph.parent[i] = links[e.links_in[0]].from;
+            let tree_link = &links[e.links_in[0]];
+            self.graph.parent[i] = tree_link.from;
+            self.graph.tree_weight[i] = tree_link.position_weight(self.link_sigma_m);
             self.extent_m = self.extent_m.max((t - anchor).norm());
         }
         self.cursor = end;
@@ -354,9 +411,13 @@ impl Correction {
         for link in links[self.cursor..end].iter().filter(|l| l.from != l.to) {
             let (d_ft, t_ft) = term(link.from, &link.from_to);
             let (d_tf, t_tf) = term(link.to, &link.from_to.inverse());
-            self.graph.degree[link.from] += 1.0;
-            self.graph.degree[link.to] += 1.0;
-            self.graph.terms.push(Term { from: link.from, to: link.to, d_ft, t_ft, d_tf, t_tf });
+            let weight = link.position_weight(self.link_sigma_m);
+            let g = &mut self.graph;
+            g.degree[link.from] += 1.0;
+            g.degree[link.to] += 1.0;
+            g.position_degree[link.from] += weight;
+            g.position_degree[link.to] += weight;
+            g.terms.push(Term { from: link.from, to: link.to, d_ft, t_ft, d_tf, t_tf, weight });
         }
         self.cursor = end;
         if end == self.m {
@@ -364,16 +425,20 @@ impl Correction {
         }
     }
 
-    /// The tree factor: eliminate leaves first (descending ids), so a pivot is complete once all its children
-    /// (higher ids) are in: D_i = degree_i − Σ_children 1/D_child.
+    /// The tree factors, of yaw's Laplacian and of position's: eliminate leaves first (descending ids), so a pivot
+    /// is complete once all its children (higher ids) are in: D_i = degree_i − Σ_children a_child²/D_child, a the
+    /// tree link's off-diagonal magnitude (1 for yaw, the link's weight for position).
     fn factor(&mut self, budget: &mut u64) {
-        let start = chunk_start(self.cursor, 1, COST_FACTOR, budget);
+        let start = chunk_start(self.cursor, 1, 2 * COST_FACTOR, budget);
         let g = &mut self.graph;
         for i in (start..self.cursor).rev() {
             g.pivot[i] += g.degree[i];
+            g.position_pivot[i] += g.position_degree[i];
             let parent = g.parent[i];
             if parent != 0 {
                 g.pivot[parent] -= 1.0 / g.pivot[i];
+                let a = g.tree_weight[i];
+                g.position_pivot[parent] -= a * a / g.position_pivot[i];
             }
         }
         self.cursor = start;
@@ -428,7 +493,8 @@ impl Correction {
         }
     }
 
-    /// c − L t (the links' estimates minus the positions, per experience) into a fresh solver's right-hand side.
+    /// c − L t (the links' weighted estimates minus the positions, per experience) into a fresh solver's
+    /// right-hand side.
     fn position_residual(&mut self, budget: &mut u64) {
         let terms = &self.graph.terms;
         let end = chunk_end(self.cursor, terms.len(), COST_POSITION_RESIDUAL, budget);
@@ -447,7 +513,7 @@ impl Correction {
             for (at, est) in [(term.to, estimate(term.from, &term.t_ft)), (term.from, estimate(term.to, &term.t_tf))] {
                 if at != 0 {
                     for (k, e) in est.iter().enumerate() {
-                        pcg.r[3 * at + k] += e - position[at][k];
+                        pcg.r[3 * at + k] += term.weight * (e - position[at][k]);
                     }
                 }
             }
@@ -519,9 +585,17 @@ impl Correction {
             return bad("the snapshot is larger than the map");
         }
         let g = &self.graph;
-        if [g.parent.len(), g.degree.len(), g.pivot.len(), self.yaw.len(), self.position.len()].iter().any(|&l| l != n)
-            || g.terms.len() > m
-        {
+        let lengths = [
+            g.parent.len(),
+            g.degree.len(),
+            g.pivot.len(),
+            g.position_degree.len(),
+            g.tree_weight.len(),
+            g.position_pivot.len(),
+            self.yaw.len(),
+            self.position.len(),
+        ];
+        if lengths.iter().any(|&l| l != n) || g.terms.len() > m {
             return bad("its vectors do not fit its snapshot");
         }
         if g.parent.iter().enumerate().skip(1).any(|(i, &p)| p >= i) {
@@ -532,8 +606,15 @@ impl Correction {
         }
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let terms_finite = g.terms.iter().all(|t| finite(&[t.d_ft, t.d_tf]) && finite(&t.t_ft) && finite(&t.t_tf));
+        let weights_positive = g.terms.iter().map(|t| t.weight).chain(g.tree_weight.iter().copied()).all(|w| w > 0.0);
+        if !(weights_positive && self.link_sigma_m.is_finite() && self.link_sigma_m > 0.0) {
+            return bad("a link weight is not positive");
+        }
         if !(finite(&g.degree)
             && finite(&g.pivot)
+            && finite(&g.position_degree)
+            && finite(&g.tree_weight)
+            && finite(&g.position_pivot)
             && finite(&self.yaw)
             && self.position.iter().all(|p| finite(p))
             && terms_finite
@@ -586,6 +667,7 @@ impl Correction {
 fn pcg_run(pcg: &mut Pcg, g: &Graph, budget: &mut u64, tolerance: f64) -> bool {
     let n = g.parent.len();
     let lanes = pcg.lanes;
+    let l = g.laplacian(lanes);
     // CG ends in (closures + 1) iterations in exact arithmetic; rounding may take a few more.
     let closures = g.terms.len().saturating_sub(n - 1);
     let max_iterations = 4 * (closures + 1) + 50;
@@ -603,7 +685,7 @@ fn pcg_run(pcg: &mut Pcg, g: &Graph, budget: &mut u64, tolerance: f64) -> bool {
                         pcg.step_max = pcg.step_max.max(step.abs());
                         pcg.w[j] += pcg.r[j];
                         if parent != 0 {
-                            pcg.w[parent * lanes + k] += pcg.w[j] / g.pivot[i];
+                            pcg.w[parent * lanes + k] += l.tree_weight(i) * pcg.w[j] / l.pivot[i];
                         }
                     }
                 }
@@ -619,8 +701,8 @@ fn pcg_run(pcg: &mut Pcg, g: &Graph, budget: &mut u64, tolerance: f64) -> bool {
                     let parent = g.parent[i];
                     for k in 0..lanes {
                         let j = i * lanes + k;
-                        let up = if parent == 0 { 0.0 } else { pcg.z[parent * lanes + k] };
-                        pcg.z[j] = (pcg.w[j] + up) / g.pivot[i];
+                        let up = if parent == 0 { 0.0 } else { l.tree_weight(i) * pcg.z[parent * lanes + k] };
+                        pcg.z[j] = (pcg.w[j] + up) / l.pivot[i];
                         pcg.w[j] = 0.0;
                         pcg.rz_next[k] += pcg.r[j] * pcg.z[j];
                     }
@@ -648,8 +730,8 @@ fn pcg_run(pcg: &mut Pcg, g: &Graph, budget: &mut u64, tolerance: f64) -> bool {
                     for k in 0..lanes {
                         let j = i * lanes + k;
                         pcg.p[j] = pcg.z[j] + pcg.beta[k] * pcg.p[j];
-                        pcg.q[j] = g.degree[i] * pcg.p[j];
-                        pcg.pq[k] += g.degree[i] * pcg.p[j] * pcg.p[j];
+                        pcg.q[j] = l.degree[i] * pcg.p[j];
+                        pcg.pq[k] += l.degree[i] * pcg.p[j] * pcg.p[j];
                     }
                 }
                 pcg.cursor = end;
@@ -665,11 +747,12 @@ fn pcg_run(pcg: &mut Pcg, g: &Graph, budget: &mut u64, tolerance: f64) -> bool {
                     if a == 0 || b == 0 {
                         continue;
                     }
+                    let w = l.weight(term);
                     for k in 0..lanes {
                         let (pa, pb) = (pcg.p[a * lanes + k], pcg.p[b * lanes + k]);
-                        pcg.q[a * lanes + k] -= pb;
-                        pcg.q[b * lanes + k] -= pa;
-                        pcg.pq[k] -= 2.0 * pa * pb;
+                        pcg.q[a * lanes + k] -= w * pb;
+                        pcg.q[b * lanes + k] -= w * pa;
+                        pcg.pq[k] -= 2.0 * w * pa * pb;
                     }
                 }
                 pcg.cursor = end;

@@ -68,6 +68,12 @@ pub struct ClosureGate {
     pub base_m: f64,
     /// Allowed σ (0: no gate).
     pub sigmas: f64,
+    /// Position σ of the motion since the current experience that odometry did not measure (bridged or lost),
+    /// metres: a link made now carries it ([`Link::unmeasured_m`]).
+    pub unmeasured_m: f64,
+    /// When the estimate's σ last started again (its last move to a recognised experience or re-anchoring, or the
+    /// start), µs: experiences made since were placed by the same dead reckoning and share its error.
+    pub chain_start_us: u64,
 }
 
 /// A link between two experiences.
@@ -83,7 +89,30 @@ pub struct Link {
     pub loop_closure: bool,
     /// Data time at creation, µs.
     pub t_us: u64,
+    /// Position σ of the motion within `from_to` that odometry did not measure (a DVL gap bridged with the last
+    /// velocity, or motion lost), metres: such a link is weaker in the correction ([`Link::position_weight`]).
+    #[serde(default)]
+    pub unmeasured_m: f64,
 }
+
+impl Link {
+    /// The weight of this link's position estimate in the correction, relative to a link whose motion odometry
+    /// measured: `link_sigma_m² / (link_sigma_m² + unmeasured_m²)` (`experience_map.link_sigma_m`, σ of a measured
+    /// link). So a link across a lock loss, whose motion is unknown by metres, gives way where a loop closure
+    /// disagrees with it, and the links the DVL measured keep their shape. Yaw is measured by the attitude whatever
+    /// the DVL did, so yaw is not weighted.
+    pub fn position_weight(&self, link_sigma_m: f64) -> f64 {
+        let (s2, u2) = (link_sigma_m * link_sigma_m, self.unmeasured_m * self.unmeasured_m);
+        if s2 + u2 > 0.0 {
+            (s2 / (s2 + u2)).max(MIN_POSITION_WEIGHT)
+        } else {
+            1.0
+        }
+    }
+}
+
+/// The least position weight of a link, so that an experience whose links are all unmeasured stays tied to the map.
+const MIN_POSITION_WEIGHT: f64 = 1e-6;
 
 /// What a map update did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -367,13 +396,13 @@ impl ExperienceMap {
                 let new_link = if self.linked(from, id) {
                     None
                 } else {
-                    Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us))
+                    Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
                 };
                 self.current = id;
                 MapChange::Moved { from, to: id, new_link, body_in_to, sigma_m }
             }
             _ => {
-                let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us);
+                let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us, gate.unmeasured_m);
                 self.current = id;
                 MapChange::Created { id, link }
             }
@@ -391,14 +420,20 @@ impl ExperienceMap {
     ///
     /// A view is recognised over a stretch of the site, so the recognition says "at one of this view's
     /// experiences, within `closure_view_sigma_m`": a mixture, one Gaussian per experience of the view that the
-    /// gate allows. Its product with the estimate (σ the estimate's) is a mixture of the per-experience fusions
-    /// (the estimate's offset from experience i scaled by σ_view² / (σ_view² + σ²)), each weighted by how likely
-    /// the estimate makes experience i. The body is put at that mixture's mean; its σ is the fused σ widened by
-    /// the spread of the fusions around the mean (horizontal). A certain estimate weighs only the experiences
-    /// next to it, so this is the fusion with the nearest one; an uncertain one (after lost motion) is not
-    /// pulled to whichever experience of a long-recognised view happens to lie next to its error, but to where
-    /// the view's experiences put it, with the σ that leaves. Depth is kept when it is measured; the heading is
-    /// fused with `to`'s by `closure_view_sigma_yaw_rad`.
+    /// gate allows. Its product with the estimate is a mixture of the per-experience fusions, each weighted by how
+    /// likely the estimate makes that experience. The body is put at that mixture's mean; its σ is the fusions'
+    /// σ widened by their spread around the mean (horizontal).
+    ///
+    /// Per experience, what the recognition can correct is the estimate's error *relative to* the experience: an
+    /// experience made since the estimate's σ last started again (`gate.chain_start_us`) was placed by the same
+    /// dead reckoning, so it shares the estimate's error up to its making (its own σ then) and only the σ grown
+    /// since is relative; an older one is independent of it (the whole σ). The offset from the experience is scaled
+    /// by σ_view² / (σ_view² + σ_rel²), and the likelihood is that of the offset with variance σ_rel² + σ_view².
+    /// So an experience passed moments ago on this very path neither pulls the estimate back to it nor outweighs
+    /// an independent one; a certain estimate weighs only the experiences next to it, which is the fusion with
+    /// the nearest one; an uncertain one (after lost motion) goes where the view's independent experiences put it,
+    /// with the σ that leaves. Depth is kept when it is measured; the heading is fused with `to`'s by
+    /// `closure_view_sigma_yaw_rad`.
     fn fuse_recognition(
         &self,
         view: Option<usize>,
@@ -415,21 +450,25 @@ impl ExperienceMap {
             }
         };
         let view_sigma_m = self.params.closure_view_sigma_m;
-        let w = keep(gate.sigma_m, view_sigma_m);
-        let total_var = (gate.sigma_m * gate.sigma_m + view_sigma_m * view_sigma_m).max(f64::MIN_POSITIVE);
         let at = estimate.translation.vector;
-        let apart = |id: usize| {
-            let mut d = at - self.experiences[id].map_from_experience.translation.vector;
+        let dims = if gate.depth_measured { 2.0 } else { 3.0 };
+        // Per experience: the log-likelihood of the estimate (up to a constant), the fused position and its σ.
+        let component = |id: usize| {
+            let e = &self.experiences[id];
+            let relative_m =
+                if e.t_us >= gate.chain_start_us { (gate.sigma_m - e.sigma_m).max(0.0) } else { gate.sigma_m };
+            let var = (relative_m * relative_m + view_sigma_m * view_sigma_m).max(f64::MIN_POSITIVE);
+            let w = keep(relative_m, view_sigma_m);
+            let p = e.map_from_experience.translation.vector;
+            let mut d = at - p;
             if gate.depth_measured {
                 d.z = 0.0;
             }
-            d
-        };
-        let fused = |id: usize| {
-            let d = apart(id);
-            let e = self.experiences[id].map_from_experience.translation.vector;
-            let z = if gate.depth_measured { at.z } else { e.z + w * d.z };
-            Vector3::new(e.x + w * d.x, e.y + w * d.y, z)
+            let z = if gate.depth_measured { at.z } else { p.z + w * d.z };
+            let fused = Vector3::new(p.x + w * d.x, p.y + w * d.y, z);
+            // The shared part of σ stays; the relative part is fused: σ_rel² · w = σ_rel² σ_view² / (σ_rel² + σ_view²).
+            let sigma_m = (gate.sigma_m - relative_m) + relative_m * w.sqrt();
+            (-d.norm_squared() / (2.0 * var) - 0.5 * dims * var.ln(), fused, sigma_m)
         };
         let mut explaining: Vec<usize> = view
             .and_then(|v| self.by_view.get(&v))
@@ -439,16 +478,15 @@ impl ExperienceMap {
             .filter(|&id| id != to && self.closure_plausible(id, estimate, gate))
             .collect();
         explaining.push(to);
-        let nearest = explaining.iter().map(|&id| apart(id).norm_squared()).fold(f64::INFINITY, f64::min);
-        let weighted: Vec<(f64, Vector3<f64>)> = explaining
-            .iter()
-            .map(|&id| ((-(apart(id).norm_squared() - nearest) / (2.0 * total_var)).exp(), fused(id)))
-            .collect();
-        let weight: f64 = weighted.iter().map(|(wi, _)| wi).sum();
-        let mean = weighted.iter().fold(Vector3::zeros(), |acc, (wi, m)| acc + m * *wi) / weight;
-        let spread_var = weighted.iter().map(|(wi, m)| wi * (m - mean).xy().norm_squared()).sum::<f64>() / weight;
-        // The fused σ: σ² · σ_view² / (σ² + σ_view²) = σ² · w.
-        let sigma_m = (gate.sigma_m * w.sqrt()).hypot(spread_var.sqrt());
+        let components: Vec<(f64, Vector3<f64>, f64)> = explaining.iter().map(|&id| component(id)).collect();
+        let best = components.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max);
+        let weighted: Vec<(f64, Vector3<f64>, f64)> =
+            components.iter().map(|&(log_l, fused, sigma_m)| ((log_l - best).exp(), fused, sigma_m)).collect();
+        let weight: f64 = weighted.iter().map(|(wi, ..)| wi).sum();
+        let mean = weighted.iter().fold(Vector3::zeros(), |acc, (wi, m, _)| acc + m * *wi) / weight;
+        let spread_var = weighted.iter().map(|(wi, m, _)| wi * (m - mean).xy().norm_squared()).sum::<f64>() / weight;
+        let fused_sigma_m = weighted.iter().map(|(wi, _, s)| wi * s).sum::<f64>() / weight;
+        let sigma_m = fused_sigma_m.hypot(spread_var.sqrt());
 
         let map_from_to = &self.experiences[to].map_from_experience;
         let seen_yaw = yaw_of(&(map_from_to.inverse() * estimate).rotation);
@@ -477,7 +515,8 @@ impl ExperienceMap {
         gate.sigmas * gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m)
     }
 
-    /// Adds an experience at `from · from_to`, linked from `from`; returns its id and the link's.
+    /// Adds an experience at `from · from_to`, linked from `from` (`unmeasured_m`: see [`Link::unmeasured_m`]);
+    /// returns its id and the link's.
     /// # Panics
     /// If `from` is not an experience of this map.
     pub fn extend(
@@ -487,28 +526,38 @@ impl ExperienceMap {
         cell: CellCoord,
         view: Option<usize>,
         t_us: u64,
+        unmeasured_m: f64,
     ) -> (usize, usize) {
         let pose = self.experiences[from].map_from_experience * from_to;
         let id = self.push_experience(level_pose(pose.translation.vector, yaw_of(&pose.rotation)), cell, view, t_us);
-        let link = self.push_link(from, id, from_to, false, t_us);
+        let link = self.push_link(from, id, from_to, false, t_us, unmeasured_m);
         (id, link)
     }
 
     /// Links `from` to the existing experience `to` (a loop closure) and starts a correction; returns the link's id.
+    /// `unmeasured_m`: see [`Link::unmeasured_m`].
     /// # Panics
     /// If either is not an experience of this map, or they are the same experience.
-    pub fn close_loop(&mut self, from: usize, to: usize, from_to: Isometry3<f64>, t_us: u64) -> usize {
+    pub fn close_loop(
+        &mut self,
+        from: usize,
+        to: usize,
+        from_to: Isometry3<f64>,
+        t_us: u64,
+        unmeasured_m: f64,
+    ) -> usize {
         assert_ne!(from, to, "a loop closure joins two experiences");
-        let link = self.push_link(from, to, from_to, true, t_us);
+        let link = self.push_link(from, to, from_to, true, t_us, unmeasured_m);
         self.correcting = true;
         link
     }
 
     /// One step of the correction, if one is under way.
     ///
-    /// A map of at most `full_sweeps_max_links` links runs up to `max_sweeps_per_step` sweeps of Eq. 10, stopping
-    /// when the largest move is below the tolerances (exactly as the map has always been corrected). A larger map
-    /// runs the bounded solve ([`crate::correction`]) for at most `correction_budget_links_per_step` link
+    /// A map of at most `full_sweeps_max_links` links, all of whose motion the DVL measured, runs up to
+    /// `max_sweeps_per_step` sweeps of Eq. 10, stopping when the largest move is below the tolerances (exactly as
+    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion (whose weak
+    /// link sweeps converge to only slowly, and stop short of by the tolerance), runs the bounded solve ([`crate::correction`]) for at most `correction_budget_links_per_step` link
     /// relaxations of work towards the same fixed point; the map changes when it is done, and a loop closed
     /// meanwhile is corrected by the next solve.
     ///
@@ -518,12 +567,14 @@ impl ExperienceMap {
         if !self.correcting {
             return (0, 0.0);
         }
-        if self.correction.is_none() && self.links.len() <= self.params.full_sweeps_max_links {
+        let measured = || self.links.iter().all(|l| l.unmeasured_m == 0.0);
+        if self.correction.is_none() && self.links.len() <= self.params.full_sweeps_max_links && measured() {
             return self.correct_by_sweeps();
         }
         let budget = self.params.correction_budget_links_per_step as u64;
-        let correction =
-            self.correction.get_or_insert_with(|| Box::new(Correction::new(&self.experiences, &self.links)));
+        let correction = self
+            .correction
+            .get_or_insert_with(|| Box::new(Correction::new(&self.experiences, &self.links, self.params.link_sigma_m)));
         let progress = correction.run(
             &mut self.experiences,
             &self.links,
@@ -588,6 +639,9 @@ impl ExperienceMap {
             if !pose_is_finite(&link.from_to) {
                 return bad("its transform is not finite");
             }
+            if !(link.unmeasured_m.is_finite() && link.unmeasured_m >= 0.0) {
+                return bad("its unmeasured σ is not a finite length");
+            }
         }
         let mut listed_out = vec![false; m];
         let mut listed_in = vec![false; m];
@@ -642,9 +696,11 @@ impl ExperienceMap {
         Ok(())
     }
 
-    /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor. Returns the largest translation
-    /// (metres) and yaw (radians) move.
+    /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor, each link's position estimate
+    /// weighted by [`Link::position_weight`] (the experience's own pose weighs as a measured link). Returns the
+    /// largest translation (metres) and yaw (radians) move.
     fn sweep(&mut self) -> (f64, f64) {
+        let link_sigma_m = self.params.link_sigma_m;
         let mut max_move: f64 = 0.0;
         let mut max_turn: f64 = 0.0;
         for i in 1..self.experiences.len() {
@@ -652,23 +708,24 @@ impl ExperienceMap {
             let own_yaw = yaw_of(&own.rotation);
             let mut sum = own.translation.vector;
             let (mut sin_sum, mut cos_sum) = own_yaw.sin_cos();
-            let mut n = 1.0;
-            let mut add = |est: Isometry3<f64>| {
-                sum += est.translation.vector;
+            let mut weight = 1.0;
+            let mut add = |est: Isometry3<f64>, w: f64| {
+                sum += est.translation.vector * w;
                 let (s, c) = yaw_of(&est.rotation).sin_cos();
                 sin_sum += s;
                 cos_sum += c;
-                n += 1.0;
+                weight += w;
             };
             for &l in &self.experiences[i].links_in {
                 let link = &self.links[l];
-                add(self.experiences[link.from].map_from_experience * link.from_to);
+                add(self.experiences[link.from].map_from_experience * link.from_to, link.position_weight(link_sigma_m));
             }
             for &l in &self.experiences[i].links_out {
                 let link = &self.links[l];
-                add(self.experiences[link.to].map_from_experience * link.from_to.inverse());
+                let w = link.position_weight(link_sigma_m);
+                add(self.experiences[link.to].map_from_experience * link.from_to.inverse(), w);
             }
-            let t = sum / n;
+            let t = sum / weight;
             let yaw = if sin_sum.hypot(cos_sum) < 1e-12 { own_yaw } else { sin_sum.atan2(cos_sum) };
             max_move = max_move.max((t - own.translation.vector).norm());
             max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());
@@ -695,9 +752,17 @@ impl ExperienceMap {
         id
     }
 
-    fn push_link(&mut self, from: usize, to: usize, from_to: Isometry3<f64>, loop_closure: bool, t_us: u64) -> usize {
+    fn push_link(
+        &mut self,
+        from: usize,
+        to: usize,
+        from_to: Isometry3<f64>,
+        loop_closure: bool,
+        t_us: u64,
+        unmeasured_m: f64,
+    ) -> usize {
         let id = self.links.len();
-        self.links.push(Link { from, to, from_to, loop_closure, t_us });
+        self.links.push(Link { from, to, from_to, loop_closure, t_us, unmeasured_m });
         self.experiences[from].links_out.push(id);
         self.experiences[to].links_in.push(id);
         id

@@ -155,7 +155,8 @@ pub struct StepOutput {
     /// The view activations applied in this step.
     pub views: Vec<ViewActivation>,
     /// View observations dropped since the previous step instead of applied: beyond
-    /// `view_cells.max_pending_views` waiting, or older than `view_cells.max_pending_view_age_s` by this sample.
+    /// `view_cells.max_pending_views` waiting, older than `view_cells.max_pending_view_age_s` by this sample, or
+    /// seen before motion this sample lost (`OdometryInput::lost_s`: no odometry relates that place to the body).
     #[serde(default)]
     pub dropped_views: usize,
     /// What changed in the map.
@@ -176,6 +177,10 @@ struct OdometryState {
     /// metres; and when that closure was, µs.
     sigma_growth_m: f64,
     closure_t_us: u64,
+    /// When `sigma_growth_m` last started again (a move to a recognised experience, a re-anchoring, the start), µs:
+    /// experiences made since were placed by the same dead reckoning as the estimate.
+    #[serde(default)]
+    sigma_since_us: u64,
     /// Odometry path length since the start, metres.
     #[serde(default)]
     path_m: f64,
@@ -183,6 +188,14 @@ struct OdometryState {
     /// re-anchored or confirmed by agreeing recognitions, metres (`relocalisation.reanchor_sigma_m`).
     #[serde(default)]
     unverified_m: f64,
+    /// Position σ grown from motion odometry did not measure since `odom_at_experience`, metres: the link made from
+    /// the current experience carries it ([`crate::experience_map::Link::unmeasured_m`]).
+    #[serde(default)]
+    unmeasured_since_experience_m: f64,
+    /// When `unverified_m` began to grow from zero (the start of the DVL gap), µs: experiences made since were
+    /// placed from the displaced estimate and cannot re-anchor it.
+    #[serde(default)]
+    unverified_since_us: u64,
 }
 
 /// The Hippo 3D SLAM: pose cells, view cells and the experience map.
@@ -244,12 +257,15 @@ struct Recognition {
 }
 
 impl Recognition {
-    /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view.
-    fn of(map: &ExperienceMap, view_cell: usize, state: &OdometryState) -> Option<Self> {
+    /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view made before
+    /// `made_before_us` (after a DVL gap, the experiences made since it began were placed from the displaced
+    /// estimate: they would only confirm it).
+    fn of(map: &ExperienceMap, view_cell: usize, state: &OdometryState, made_before_us: u64) -> Option<Self> {
         let offsets: Vec<(usize, Vector3<f64>)> = map
             .experiences_of_view(view_cell)
             .iter()
-            .map(|&e| (e, map.experiences()[e].map_from_experience.translation.vector - state.position))
+            .filter(|&&id| map.experiences()[id].t_us < made_before_us)
+            .map(|&id| (id, map.experiences()[id].map_from_experience.translation.vector - state.position))
             .collect();
         (!offsets.is_empty()).then_some(Self { view_cell, path_m: state.path_m, at: state.position, offsets })
     }
@@ -430,10 +446,11 @@ impl Hippo3d {
             odom_at_experience: prev.odom_at_experience,
             sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
             closure_t_us: prev.closure_t_us,
+            sigma_since_us: prev.sigma_since_us,
             path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
-            unverified_m: prev.unverified_m
-                + self.params.uncertainty.bridged_mps * input.bridged_s
-                + self.params.uncertainty.lost_mps * input.lost_s,
+            unverified_m: prev.unverified_m + self.unmeasured_growth(input),
+            unmeasured_since_experience_m: prev.unmeasured_since_experience_m + self.unmeasured_growth(input),
+            unverified_since_us: if prev.unverified_m > 0.0 { prev.unverified_since_us } else { prev.t_us },
         };
         if self.relocalisation.is_some() {
             self.pose_cells.step(&motion);
@@ -442,8 +459,16 @@ impl Hippo3d {
 
         // Views: learning and injection; a view that waited too long (odometry was missing) is dropped.
         let max_wait_us = (self.params.view_cells.max_pending_view_age_s * 1e6) as u64;
+        // A view seen before motion was lost (a DVL gap too long to bridge: the gap's time comes before the
+        // sample's last, measured, interval) was seen at a place that odometry cannot relate to the body now.
+        let placeable_from_us = if input.lost_s > 0.0 {
+            let measured_s = (dt_s - input.lost_s - input.bridged_s).max(0.0);
+            input.t_us.saturating_sub((measured_s * 1e6) as u64)
+        } else {
+            0
+        };
         let waiting = self.pending_views.len();
-        self.pending_views.retain(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us);
+        self.pending_views.retain(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us && v.t_us >= placeable_from_us);
         let dropped_views = std::mem::take(&mut self.dropped_views) + waiting - self.pending_views.len();
         let mut views = Vec::with_capacity(self.pending_views.len());
         let mut recognised = Vec::new();
@@ -485,6 +510,8 @@ impl Hippo3d {
             depth_measured: input.depth_m.is_some(),
             base_m: u.base_m,
             sigmas: u.max_closure_sigmas,
+            unmeasured_m: state.unmeasured_since_experience_m,
+            chain_start_us: state.sigma_since_us,
         };
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
@@ -495,12 +522,15 @@ impl Hippo3d {
             MapChange::None => {}
             MapChange::Created { id, link } => {
                 state.odom_at_experience = odom_now;
+                state.unmeasured_since_experience_m = 0.0;
                 events.push(MapEvent::NewExperience { id, view: self.active_view });
                 events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
             }
             MapChange::Moved { from, to, new_link, body_in_to, sigma_m: fused_sigma_m } => {
                 state.odom_at_experience = odom_now * body_in_to.inverse();
+                state.unmeasured_since_experience_m = 0.0;
                 state.sigma_growth_m = (fused_sigma_m - u.base_m).max(0.0);
+                state.sigma_since_us = input.t_us;
                 if new_link.is_some() {
                     events.push(MapEvent::NewLink { from, to });
                     let after = map.experiences()[to].map_from_experience * body_in_to;
@@ -544,7 +574,7 @@ impl Hippo3d {
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let mut added = false;
         for &cell in recognised {
-            if let Some(recognition) = Recognition::of(map, cell, state) {
+            if let Some(recognition) = Recognition::of(map, cell, state, state.unverified_since_us) {
                 self.reanchor.recognitions.push(recognition);
                 added = true;
             }
@@ -573,11 +603,14 @@ impl Hippo3d {
         }
         let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
         self.pose_cells.reset(map.cell_of_body(fix.experience, &experience_from_body));
-        map.close_loop(from, fix.experience, current_from_body * experience_from_body.inverse(), input.t_us);
+        let from_to = current_from_body * experience_from_body.inverse();
+        map.close_loop(from, fix.experience, from_to, input.t_us, state.unmeasured_since_experience_m);
         map.set_current(fix.experience);
         state.odom_at_experience = odom_now * experience_from_body.inverse();
+        state.unmeasured_since_experience_m = 0.0;
         state.sigma_growth_m = (fix.spread_m - self.params.uncertainty.base_m).max(0.0);
         state.closure_t_us = input.t_us;
+        state.sigma_since_us = input.t_us;
         events.push(MapEvent::NewLink { from, to: fix.experience });
         events.push(MapEvent::LoopClosure { from, to: fix.experience, jump_m });
     }
@@ -587,7 +620,14 @@ impl Hippo3d {
     /// (`bridged_mps` per second bridged, `lost_mps` per second lost), metres.
     fn sigma_growth(&self, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
-        u.per_metre * horizontal_m + u.per_second * dt_s + u.bridged_mps * input.bridged_s + u.lost_mps * input.lost_s
+        u.per_metre * horizontal_m + u.per_second * dt_s + self.unmeasured_growth(input)
+    }
+
+    /// The growth of the position σ over one sample from the motion odometry did not measure: `bridged_mps` per
+    /// second bridged and `lost_mps` per second lost, metres.
+    fn unmeasured_growth(&self, input: &OdometryInput) -> f64 {
+        let u = &self.params.uncertainty;
+        u.bridged_mps * input.bridged_s + u.lost_mps * input.lost_s
     }
 
     /// One-sigma position uncertainty: the floor plus what has grown since the last loop closure, metres.
@@ -623,8 +663,11 @@ impl Hippo3d {
             odom_at_experience: odom_now,
             sigma_growth_m: 0.0,
             closure_t_us: input.t_us,
+            sigma_since_us: input.t_us,
+            unverified_since_us: input.t_us,
             path_m: 0.0,
             unverified_m: 0.0,
+            unmeasured_since_experience_m: 0.0,
         };
         if self.relocalisation.is_some() {
             // A new dive on a loaded map: the map stays, the vehicle is found on it later.
@@ -705,7 +748,7 @@ impl Hippo3d {
         for view in views.iter().filter(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let Some(cell) = self.view_cells.cell_of(view.template) else { continue };
-            if let Some(recognition) = Recognition::of(map, cell, &state) {
+            if let Some(recognition) = Recognition::of(map, cell, &state, u64::MAX) {
                 search.recognitions.push(recognition);
                 added = true;
             }
@@ -725,8 +768,10 @@ impl Hippo3d {
             self.pose_cells.reset(map.cell_of_body(fix.experience, &experience_from_body));
             map.set_current(fix.experience);
             state.odom_at_experience = level_pose(state.position, yaw_now) * experience_from_body.inverse();
+            state.unmeasured_since_experience_m = 0.0;
             state.sigma_growth_m = fix.spread_m;
             state.closure_t_us = input.t_us;
+            state.sigma_since_us = input.t_us;
             self.relocalisation = None;
             events.push(MapEvent::Relocalised {
                 experience: fix.experience,
@@ -813,7 +858,9 @@ impl Hippo3d {
                 let o = odometry;
                 let finite = o.position.iter().chain(o.ned_from_body.coords.iter()).all(|v| v.is_finite())
                     && o.depth_m.is_none_or(f64::is_finite)
-                    && [o.sigma_growth_m, o.path_m, o.unverified_m].iter().all(|v| v.is_finite())
+                    && [o.sigma_growth_m, o.path_m, o.unverified_m, o.unmeasured_since_experience_m]
+                        .iter()
+                        .all(|v| v.is_finite())
                     && o.odom_at_experience.translation.vector.iter().all(|v| v.is_finite())
                     && o.odom_at_experience.rotation.coords.iter().all(|v| v.is_finite());
                 if !finite {

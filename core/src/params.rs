@@ -173,11 +173,18 @@ pub struct ExperienceMapParams {
     pub closure_view_sigma_m: f64,
     /// The same for the heading, radians.
     pub closure_view_sigma_yaw_rad: f64,
+    /// One-sigma error of the motion of a link that odometry measured, as the correction weighs links: a link
+    /// across motion the DVL did not measure (a bridged or lost gap, σ u from `uncertainty.bridged_mps` and
+    /// `lost_mps`) weighs link_sigma_m² / (link_sigma_m² + u²) of a measured one in position, so a loop closure
+    /// after a lock loss puts the disagreement in the lost motion rather than bending the map
+    /// ([`crate::experience_map::Link::position_weight`]), metres.
+    pub link_sigma_m: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
     /// A map with at most this many links is corrected by whole sweeps, up to `max_sweeps_per_step` a step (the
     /// correction of old, bit for bit; such a step relaxes at most 2 × `max_sweeps_per_step` × this many links); a
-    /// larger map by the bounded solve, within `correction_budget_links_per_step`; links.
+    /// larger map, or one with a link across motion the DVL did not measure (`link_sigma_m`), by the bounded solve,
+    /// within `correction_budget_links_per_step`; links.
     pub full_sweeps_max_links: usize,
     /// Work of the bounded correction of a larger map per step, in link relaxations (the work of one link's
     /// estimate of one of its ends in a sweep; the solve's work is counted in the same unit); ≥ 1.
@@ -197,6 +204,7 @@ impl Default for ExperienceMapParams {
             view_max_age_s: 10.0,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
+            link_sigma_m: 0.5,
             max_sweeps_per_step: 50,
             full_sweeps_max_links: 400,
             correction_budget_links_per_step: 10_000,
@@ -381,6 +389,7 @@ impl Params {
         )?;
         positive("experience_map.closure_view_sigma_m", e.closure_view_sigma_m)?;
         positive("experience_map.closure_view_sigma_yaw_rad", e.closure_view_sigma_yaw_rad)?;
+        positive("experience_map.link_sigma_m", e.link_sigma_m)?;
         let c = e.view_confirmations;
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let s = e.max_sweeps_per_step;

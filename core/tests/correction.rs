@@ -31,10 +31,12 @@ fn bounded(budget: usize) -> ExperienceMapParams {
 }
 
 /// A graph to build: each experience after the anchor made from an older one by a measured step; then loop
-/// closures with their measured transforms.
+/// closures with their measured transforms. `unmeasured_m`: the σ of the motion the DVL did not measure in the
+/// step that made experience i + 1 (none when missing).
 struct Graph {
     made_from: Vec<(usize, Isometry3<f64>)>,
     closures: Vec<(usize, usize, Isometry3<f64>)>,
+    unmeasured_m: Vec<f64>,
 }
 
 impl Graph {
@@ -48,11 +50,11 @@ impl Graph {
             None,
             0,
         );
-        for &(from, step) in &self.made_from {
-            map.extend(from, step, CELL, None, 0);
+        for (i, &(from, step)) in self.made_from.iter().enumerate() {
+            map.extend(from, step, CELL, None, 0, self.unmeasured_m.get(i).copied().unwrap_or(0.0));
         }
         for &(from, to, from_to) in &self.closures {
-            map.close_loop(from, to, from_to, 0);
+            map.close_loop(from, to, from_to, 0, 0.0);
         }
         map
     }
@@ -70,7 +72,7 @@ fn ring(n: usize, to: usize) -> Graph {
     for _ in 0..to {
         last_to_anchor *= step;
     }
-    Graph { made_from, closures: vec![(n - 1, to, last_to_anchor)] }
+    Graph { made_from, closures: vec![(n - 1, to, last_to_anchor)], unmeasured_m: vec![] }
 }
 
 /// A random tree (each experience made from a random one of the last ten) with `closures` random loop closures
@@ -79,7 +81,10 @@ fn random_graph(seed: u64, n: usize, closures: usize) -> Graph {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut truth = vec![Isometry3::identity()];
     let mut made_from = Vec::new();
+    let mut unmeasured_m = Vec::new();
     for i in 1..n {
+        // One step in ten across a DVL gap.
+        unmeasured_m.push(if rng.gen_bool(0.1) { rng.gen_range(0.5..3.0) } else { 0.0 });
         let from = rng.gen_range(i.saturating_sub(10)..i);
         let step = level_pose(
             Vector3::new(rng.gen_range(0.5..1.5), rng.gen_range(-0.5..0.5), rng.gen_range(-0.1..0.1)),
@@ -103,7 +108,7 @@ fn random_graph(seed: u64, n: usize, closures: usize) -> Graph {
             (from, to, truth[from].inverse() * truth[to] * noise)
         })
         .collect();
-    Graph { made_from, closures }
+    Graph { made_from, closures, unmeasured_m }
 }
 
 fn settle(map: &mut ExperienceMap, max_steps: usize) -> usize {
@@ -242,17 +247,18 @@ fn a_map_that_grows_and_closes_loops_during_a_solve_ends_at_the_fixed_point() {
         let n = map.experiences().len();
         let from = n - 1;
         let to_step = level_pose(Vector3::new(1.0, 0.1, 0.0), rng.gen_range(-0.2..0.2));
-        map.extend(from, to_step, CELL, None, 0);
+        map.extend(from, to_step, CELL, None, 0, 0.0);
         made_from.push((from, to_step));
         if step == 20 || step == 70 {
             let from_to = level_pose(Vector3::new(0.3, -0.2, 0.0), 0.05);
             let to = rng.gen_range(0..100);
-            map.close_loop(n, to, from_to, 0);
+            map.close_loop(n, to, from_to, 0, 0.0);
             closures.push((n, to, from_to));
         }
     }
     settle(&mut map, 1_000_000);
-    let mut reference = Graph { made_from, closures }.build(&sweeps_to_convergence());
+    let unmeasured_m = graph.unmeasured_m.clone(); // the steps made during the solve were measured
+    let mut reference = Graph { made_from, closures, unmeasured_m }.build(&sweeps_to_convergence());
     settle(&mut reference, 10_000);
     let (dm, dr) = difference(&map, &reference);
     eprintln!("DIAG grow {dm:.2e} {dr:.2e}");
@@ -266,7 +272,7 @@ fn an_experience_made_during_a_solve_is_re_placed_on_its_corrected_parent() {
     map.correct();
     assert!(map.correction().is_some());
     let step = level_pose(Vector3::new(0.5, 0.0, 0.0), 0.1);
-    let (leaf, _) = map.extend(30, step, CELL, None, 0);
+    let (leaf, _) = map.extend(30, step, CELL, None, 0, 0.0);
     settle(&mut map, 1_000_000);
     let expected = map.experiences()[30].map_from_experience * step;
     let (dm, dr) = difference_of(&map.experiences()[leaf].map_from_experience, &expected);
@@ -317,5 +323,57 @@ fn a_corrupt_map_is_an_error_not_a_panic() {
         corrupt(&mut bad);
         let err = serde_json::from_value::<ExperienceMap>(bad).expect_err(what);
         assert!(err.to_string().contains("experience map"), "{what}: {err}");
+    }
+}
+
+/// Out along x and back, a metre a step, with exact odometry but for a DVL gap at the turn whose 2 m of motion
+/// were lost (the σ of that step's unmeasured motion is `unmeasured_m`); the way back is closed to the way out
+/// where it meets it. Returns the graph and the true position of each experience relative to the anchor.
+fn out_and_back_across_a_lock_loss(unmeasured_m: f64) -> (Graph, Vec<f64>) {
+    let step = |dx: f64| level_pose(Vector3::new(dx, 0.0, 0.0), 0.0);
+    let mut truth: Vec<f64> = (0..=10).map(f64::from).collect();
+    let mut made_from: Vec<(usize, Isometry3<f64>)> = (0..10).map(|i| (i, step(1.0))).collect();
+    let mut unmeasured = vec![0.0; 10];
+    // The gap: the vehicle came back 2 m, odometry saw nothing.
+    made_from.push((10, step(0.0)));
+    unmeasured.push(unmeasured_m);
+    truth.push(8.0);
+    for i in 11..14 {
+        made_from.push((i, step(-1.0)));
+        unmeasured.push(0.0);
+        truth.push(truth[i] - 1.0);
+    }
+    // Experience 14 is truly at 5 m, where experience 5 is: a recognition closes the loop.
+    (Graph { made_from, closures: vec![(14, 5, Isometry3::identity())], unmeasured_m: unmeasured }, truth)
+}
+
+/// Largest distance of an experience from its true position (relative to the anchor), metres.
+fn largest_error(map: &ExperienceMap, truth: &[f64]) -> f64 {
+    let anchor = map.experiences()[0].map_from_experience;
+    map.experiences()
+        .iter()
+        .zip(truth)
+        .map(|(e, &x)| {
+            ((anchor.inverse() * e.map_from_experience).translation.vector - Vector3::new(x, 0.0, 0.0)).norm()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_loop_closed_after_a_lock_loss_puts_the_disagreement_in_the_lost_motion() {
+    // σ of 5 m: 10 s of motion lost at uncertainty.lost_mps = 0.5 m/s; with the default link_sigma_m (0.5 m) the
+    // lost link is as weak as about a hundred measured ones in series, against the ten of the rest of the loop.
+    for (params, how) in [(bounded(97), "bounded solve"), (ExperienceMapParams::default(), "default settings")] {
+        let (graph, truth) = out_and_back_across_a_lock_loss(5.0);
+        let mut map = graph.build(&params);
+        settle(&mut map, 100_000);
+        let weighted = largest_error(&map, &truth);
+        let (graph, truth) = out_and_back_across_a_lock_loss(0.0);
+        let mut map = graph.build(&params);
+        settle(&mut map, 100_000);
+        let unweighted = largest_error(&map, &truth);
+        eprintln!("DIAG {how}: largest error {weighted:.3} m with the gap's σ, {unweighted:.3} m without");
+        assert!(weighted < 0.15, "{how}: the map bent by {weighted:.3} m around a link of lost motion");
+        assert!(unweighted > 0.5, "{how}: a link not known to be lost spreads the 2 m ({unweighted:.3} m)");
     }
 }

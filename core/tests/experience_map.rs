@@ -36,9 +36,9 @@ fn drifted_square(per_side: usize) -> (ExperienceMap, Vec<Vector3<f64>>) {
             let last = side == 3 && i == per_side - 1;
             if last {
                 // Back at the start: the view recognises the anchor, one true step ahead of the current experience.
-                map.close_loop(current, 0, true_step, 0);
+                map.close_loop(current, 0, true_step, 0, 0.0);
             } else {
-                let (id, _) = map.extend(current, measured, CELL, None, 0);
+                let (id, _) = map.extend(current, measured, CELL, None, 0, 0.0);
                 current = id;
                 truth.push(true_pose.translation.vector);
             }
@@ -101,8 +101,8 @@ fn correction_stops_when_moves_are_tiny_and_a_sweep_cap_bounds_a_step() {
         None,
         0,
     );
-    let (a, _) = map.extend(0, level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0), CELL, None, 0);
-    map.close_loop(a, 0, level_pose(Vector3::new(-1.5, 0.0, 0.0), 0.0), 0);
+    let (a, _) = map.extend(0, level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0), CELL, None, 0, 0.0);
+    map.close_loop(a, 0, level_pose(Vector3::new(-1.5, 0.0, 0.0), 0.0), 0, 0.0);
     let (sweeps, _) = map.correct();
     assert_eq!(sweeps, 3, "a step runs at most max_sweeps_per_step");
     assert!(map.is_correcting());
@@ -133,9 +133,12 @@ fn quaternion_yaw_averaging_is_sign_flip_invariant() {
     assert_eq!(circular_mean(&[0.0, std::f64::consts::PI]), None);
 }
 
-/// A view recognised along 5 m of path (six experiences of one view cell, 1 m apart on x), and an estimate at
-/// x = 5.8 m that has just moved to the last of them. Returns where the body is put (x, metres) and its σ.
-fn recognise_along_a_stretch(sigma_m: f64) -> (f64, f64) {
+/// A view recognised along 5 m of path (six experiences of one view cell, 1 m apart on x, made at 10–15 s with a
+/// σ 0.1 m below the estimate's), and an estimate at x = 5.8 m, σ `sigma_m`, that has just moved to the last of
+/// them. With `same_path`, the estimate's σ last started again before they were made (at 1 s): they were placed by
+/// its own dead reckoning, moments ago; otherwise after (at 20 s): they are independent of it. Returns where the
+/// body is put (x, metres) and its σ.
+fn recognise_along_a_stretch(sigma_m: f64, same_path: bool) -> (f64, f64) {
     use hippo3d_core::experience_map::{ClosureGate, MapChange};
     let cell = |x_m: f64| CellCoord { x: 2.0 * x_m, ..CELL };
     let mut map = ExperienceMap::new(
@@ -147,15 +150,31 @@ fn recognise_along_a_stretch(sigma_m: f64) -> (f64, f64) {
         None,
         0,
     );
+    let gate = |sigma_m: f64| ClosureGate {
+        path_m: 0.0,
+        sigma_m,
+        yaw_sigma_rad: 0.0,
+        depth_measured: true,
+        base_m: 0.2,
+        sigmas: 4.0,
+        unmeasured_m: 0.0,
+        chain_start_us: if same_path { 1_000_000 } else { 20_000_000 },
+    };
+    // An update that changes nothing sets the σ that experiences are made with.
+    assert_eq!(
+        map.update(cell(-1.0), None, &Isometry3::identity(), 0, gate((sigma_m - 0.1).max(0.0))),
+        MapChange::None
+    );
     let mut current = 0;
     for k in 0..6 {
-        let (id, _) = map.extend(current, Isometry3::translation(1.0, 0.0, 0.0), cell(k as f64), Some(0), 0);
+        let t_us = (10 + k) * 1_000_000;
+        let (id, _) = map.extend(current, Isometry3::translation(1.0, 0.0, 0.0), cell(k as f64), Some(0), t_us, 0.0);
         current = id;
     }
     // The estimate reached x = 5.8 m by another branch (its own view), with nothing measured of the loop between.
-    let (elsewhere, _) = map.extend(0, Isometry3::translation(6.8, 0.0, 0.0), cell(14.0), Some(1), 0);
+    let (elsewhere, _) = map.extend(0, Isometry3::translation(6.8, 0.0, 0.0), cell(14.0), Some(1), 0, 0.0);
     map.set_current(elsewhere);
-    let gate = ClosureGate { path_m: 0.0, sigma_m, yaw_sigma_rad: 0.0, depth_measured: true, base_m: 0.2, sigmas: 4.0 };
+    let gate = gate(sigma_m);
     match map.update(cell(5.0), Some(0), &Isometry3::identity(), 0, gate) {
         MapChange::Moved { to, body_in_to, sigma_m, .. } => {
             assert_eq!(to, current, "the pose cells chose the last experience of the view");
@@ -171,7 +190,7 @@ fn recognise_along_a_stretch(sigma_m: f64) -> (f64, f64) {
 /// error, but to where the view's experiences put it, with the σ that leaves.
 #[test]
 fn a_view_seen_along_a_stretch_places_an_uncertain_estimate_among_its_experiences() {
-    let (x, sigma) = recognise_along_a_stretch(0.2);
+    let (x, sigma) = recognise_along_a_stretch(0.2, false);
     let nearest_fusion = 5.0 + 0.8 / (1.0 + 0.2f64.powi(2));
     assert!(
         (x - nearest_fusion).abs() < 0.02,
@@ -179,7 +198,16 @@ fn a_view_seen_along_a_stretch_places_an_uncertain_estimate_among_its_experience
     );
     assert!(sigma < 0.2, "certain: σ {sigma:.3} m");
 
-    let (x, sigma) = recognise_along_a_stretch(5.0);
+    let (x, sigma) = recognise_along_a_stretch(5.0, false);
     assert!(x > 2.0 && x < 4.0, "uncertain: x {x:.2} m should be among the view's experiences (0–5 m), not at 5 m");
     assert!(sigma > 1.4 && sigma < 2.5, "uncertain: σ {sigma:.2} m should be about the stretch's spread (1.7 m)");
+}
+
+/// Experiences made moments ago by the estimate's own dead reckoning share its error: recognising their view
+/// says almost nothing new, so the estimate is neither pulled back along the path to them nor made certain.
+#[test]
+fn a_view_just_passed_on_the_same_path_does_not_pull_the_estimate_back() {
+    let (x, sigma) = recognise_along_a_stretch(5.0, true);
+    assert!(x > 5.5, "x {x:.2} m: pulled back toward experiences its own odometry placed");
+    assert!(sigma > 4.5, "σ {sigma:.2} m: the recognition made the estimate certain of what it already knew");
 }

@@ -132,3 +132,28 @@ fn the_published_pose_is_the_experience_pose_composed_with_odometry_and_keeps_ro
     let last = outputs.last().unwrap();
     assert!((last.odom_from_body.translation.z - 0.059).abs() < 1e-6, "z = {}", last.odom_from_body.translation.z);
 }
+
+#[test]
+fn a_view_seen_before_motion_was_lost_is_dropped_and_one_seen_after_is_kept() {
+    let mut slam = Hippo3d::new(Params::default()).unwrap();
+    let sample = |t_us: u64, lost_s: f64| OdometryInput {
+        t_us,
+        motion: BodyMotion::Delta(Vector3::new(0.04, 0.0, 0.0)),
+        ned_from_body: UnitQuaternion::identity(),
+        depth_m: Some(3.0),
+        bridged_s: 0.0,
+        lost_s,
+    };
+    slam.step(&sample(1_000_000, 0.0)).unwrap();
+    let out = slam.step(&sample(1_100_000, 0.0)).unwrap();
+    assert_eq!(out.dropped_views, 0);
+    // A DVL gap of 6 s, the motion of its last 5.9 s lost; the first delta after it measures the last 0.1 s.
+    // A view seen during the gap was seen somewhere odometry cannot relate to the body now; one seen in the
+    // measured interval can be.
+    slam.add_view(ViewInput { t_us: 3_000_000, template: 1, score: 1.0 }).unwrap();
+    slam.add_view(ViewInput { t_us: 7_050_000, template: 2, score: 1.0 }).unwrap();
+    let out = slam.step(&sample(7_100_000, 5.9)).unwrap();
+    assert_eq!(out.dropped_views, 1, "the view seen during the gap is dropped");
+    assert_eq!(out.views.len(), 1, "the view seen after it is applied");
+    assert!(out.events.iter().any(|e| matches!(e, MapEvent::NewViewCell { template: 2, .. })));
+}

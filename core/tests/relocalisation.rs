@@ -153,10 +153,13 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
         (error(loss.end), error(loss.end + 50))
     };
     let (just_after, later) = run_with(Params::default().relocalisation.reanchor_sigma_m);
-    let (_, later_without) = run_with(0.0);
-    eprintln!("after the loss {just_after:.2} m; 2 m later {later:.2} m (without re-anchoring {later_without:.2} m)");
-    assert!(just_after > 2.0, "the loss puts the estimate {just_after:.2} m off");
+    let (just_after_without, later_without) = run_with(0.0);
+    eprintln!(
+        "after the loss {just_after:.2} m; 2 m later {later:.2} m (without re-anchoring {just_after_without:.2} m, \
+         {later_without:.2} m)"
+    );
+    assert!(just_after_without > 2.0, "the loss puts the estimate {just_after_without:.2} m off");
     let lost_m = 8.0 * 0.4;
-    assert!(later < 0.5 * lost_m, "2 m of travel later the estimate is still {later:.2} m off");
+    assert!(later < 0.25 * lost_m, "2 m of travel later the estimate is still {later:.2} m off");
     assert!(later < later_without - 0.5, "re-anchoring helps: {later:.2} m against {later_without:.2} m");
 }
