@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use hippo3d::config::ProgramParams;
-use hippo3d::io::map_file::{MapFile, MapFileError};
+use hippo3d::io::map_file::{MapFile, MapFileError, FORMAT_VERSION};
 use hippo3d::vision::frontend::ViewFrontEnd;
 use serde_json::Value;
 
@@ -148,10 +148,11 @@ fn every_broken_map_is_refused_naming_its_cause() {
     corrupt[at] ^= 0x40;
     assert!(matches!(refused(&corrupt), MapFileError::Corrupt(_)));
     let mut newer = bytes.clone();
-    newer[12] = 3;
+    let version = FORMAT_VERSION + 1;
+    newer[12..16].copy_from_slice(&version.to_le_bytes());
     let e = refused(&newer);
-    assert!(matches!(e, MapFileError::Version { found: 3, .. }), "{e}");
-    assert!(e.to_string().contains("format version 3"), "{e}");
+    assert!(matches!(e, MapFileError::Version { found, .. } if found == version), "{e}");
+    assert!(e.to_string().contains(&format!("format version {version}")), "{e}");
 }
 
 #[test]
