@@ -12,8 +12,8 @@
 //!   by about (residual)²/2 per round.
 //! - Given the yaws, positions satisfy L_w t = c, L_w the Laplacian with each link weighted by its position weight
 //!   ([`Link::position_weight`]: a link across motion the DVL did not measure is weak) and c the links' weighted
-//!   offsets rotated by the yaws: one linear solve of L_w δ = c − L_w t. (Eq. 10 weighs every link alike; its
-//!   sweeps here weigh positions the same way, so both reach this fixed point.)
+//!   offsets rotated by the yaws: one linear solve of L_w δ = c − L_w t. (Eq. 10 weighs every link alike: that is
+//!   L_w when the DVL measured every link; a map with a weak link is always corrected by this solve.)
 //! - Each solve is conjugate gradients preconditioned by the odometry tree: every experience but the anchor was made
 //!   by a link from an older one (its first incoming link), so those links form a spanning tree in which a parent's
 //!   id is below its children's. The preconditioner M is L without the off-diagonal entries of the other links (the

@@ -556,9 +556,10 @@ impl ExperienceMap {
     ///
     /// A map of at most `full_sweeps_max_links` links, all of whose motion the DVL measured, runs up to
     /// `max_sweeps_per_step` sweeps of Eq. 10, stopping when the largest move is below the tolerances (exactly as
-    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion (whose weak
-    /// link sweeps converge to only slowly, and stop short of by the tolerance), runs the bounded solve ([`crate::correction`]) for at most `correction_budget_links_per_step` link
-    /// relaxations of work towards the same fixed point; the map changes when it is done, and a loop closed
+    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion (weak in
+    /// position, [`Link::position_weight`]: sweeps would converge across it only slowly and stop short of it by
+    /// their tolerance), runs the bounded solve ([`crate::correction`]) for at most
+    /// `correction_budget_links_per_step` link relaxations of work towards the (weighted) fixed point; the map changes when it is done, and a loop closed
     /// meanwhile is corrected by the next solve.
     ///
     /// Returns the sweeps run (0 when the solve ran instead) and the largest move of the last sweep, or of the
@@ -696,11 +697,9 @@ impl ExperienceMap {
         Ok(())
     }
 
-    /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor, each link's position estimate
-    /// weighted by [`Link::position_weight`] (the experience's own pose weighs as a measured link). Returns the
-    /// largest translation (metres) and yaw (radians) move.
+    /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor (a map whose links the DVL all
+    /// measured: every link weighs the same). Returns the largest translation (metres) and yaw (radians) move.
     fn sweep(&mut self) -> (f64, f64) {
-        let link_sigma_m = self.params.link_sigma_m;
         let mut max_move: f64 = 0.0;
         let mut max_turn: f64 = 0.0;
         for i in 1..self.experiences.len() {
@@ -708,24 +707,23 @@ impl ExperienceMap {
             let own_yaw = yaw_of(&own.rotation);
             let mut sum = own.translation.vector;
             let (mut sin_sum, mut cos_sum) = own_yaw.sin_cos();
-            let mut weight = 1.0;
-            let mut add = |est: Isometry3<f64>, w: f64| {
-                sum += est.translation.vector * w;
+            let mut n = 1.0;
+            let mut add = |est: Isometry3<f64>| {
+                sum += est.translation.vector;
                 let (s, c) = yaw_of(&est.rotation).sin_cos();
                 sin_sum += s;
                 cos_sum += c;
-                weight += w;
+                n += 1.0;
             };
             for &l in &self.experiences[i].links_in {
                 let link = &self.links[l];
-                add(self.experiences[link.from].map_from_experience * link.from_to, link.position_weight(link_sigma_m));
+                add(self.experiences[link.from].map_from_experience * link.from_to);
             }
             for &l in &self.experiences[i].links_out {
                 let link = &self.links[l];
-                let w = link.position_weight(link_sigma_m);
-                add(self.experiences[link.to].map_from_experience * link.from_to.inverse(), w);
+                add(self.experiences[link.to].map_from_experience * link.from_to.inverse());
             }
-            let t = sum / weight;
+            let t = sum / n;
             let yaw = if sin_sum.hypot(cos_sum) < 1e-12 { own_yaw } else { sin_sum.atan2(cos_sum) };
             max_move = max_move.max((t - own.translation.vector).norm());
             max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());

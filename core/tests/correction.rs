@@ -78,13 +78,18 @@ fn ring(n: usize, to: usize) -> Graph {
 /// A random tree (each experience made from a random one of the last ten) with `closures` random loop closures
 /// whose transforms are the true ones with noise.
 fn random_graph(seed: u64, n: usize, closures: usize) -> Graph {
+    random_graph_with_gaps(seed, n, closures, 0.0)
+}
+
+/// The same, with a fraction `gaps` of the steps across a DVL gap (unmeasured σ 0.5–3 m; the steps' noise is the
+/// same, so the weights change the fixed point, not the truth).
+fn random_graph_with_gaps(seed: u64, n: usize, closures: usize, gaps: f64) -> Graph {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut truth = vec![Isometry3::identity()];
     let mut made_from = Vec::new();
     let mut unmeasured_m = Vec::new();
     for i in 1..n {
-        // One step in ten across a DVL gap.
-        unmeasured_m.push(if rng.gen_bool(0.1) { rng.gen_range(0.5..3.0) } else { 0.0 });
+        let gap = gaps > 0.0 && rng.gen_bool(gaps);
         let from = rng.gen_range(i.saturating_sub(10)..i);
         let step = level_pose(
             Vector3::new(rng.gen_range(0.5..1.5), rng.gen_range(-0.5..0.5), rng.gen_range(-0.1..0.1)),
@@ -96,6 +101,7 @@ fn random_graph(seed: u64, n: usize, closures: usize) -> Graph {
             rng.gen_range(-2.0f64..2.0).to_radians(),
         );
         made_from.push((from, step * noise));
+        unmeasured_m.push(if gap { rng.gen_range(0.5..3.0) } else { 0.0 });
     }
     let closures = (0..closures)
         .map(|_| {
@@ -257,8 +263,7 @@ fn a_map_that_grows_and_closes_loops_during_a_solve_ends_at_the_fixed_point() {
         }
     }
     settle(&mut map, 1_000_000);
-    let unmeasured_m = graph.unmeasured_m.clone(); // the steps made during the solve were measured
-    let mut reference = Graph { made_from, closures, unmeasured_m }.build(&sweeps_to_convergence());
+    let mut reference = Graph { made_from, closures, unmeasured_m: vec![] }.build(&sweeps_to_convergence());
     settle(&mut reference, 10_000);
     let (dm, dr) = difference(&map, &reference);
     eprintln!("DIAG grow {dm:.2e} {dr:.2e}");
@@ -375,5 +380,51 @@ fn a_loop_closed_after_a_lock_loss_puts_the_disagreement_in_the_lost_motion() {
         eprintln!("DIAG {how}: largest error {weighted:.3} m with the gap's σ, {unweighted:.3} m without");
         assert!(weighted < 0.15, "{how}: the map bent by {weighted:.3} m around a link of lost motion");
         assert!(unweighted > 0.5, "{how}: a link not known to be lost spreads the 2 m ({unweighted:.3} m)");
+    }
+}
+
+/// Largest residual of the weighted fixed point over the experiences but the anchor: the distance from each
+/// experience to the weighted mean of its links' position estimates (metres), and from its yaw to their circular
+/// mean (radians).
+fn fixed_point_residual(map: &ExperienceMap) -> (f64, f64) {
+    let link_sigma_m = ExperienceMapParams::default().link_sigma_m;
+    let poses: Vec<Isometry3<f64>> = map.experiences().iter().map(|e| e.map_from_experience).collect();
+    let (mut worst_m, mut worst_rad) = (0.0f64, 0.0f64);
+    for (i, own) in poses.iter().enumerate().skip(1) {
+        let (mut sum, mut weight, mut sin_sum, mut cos_sum) = (Vector3::zeros(), 0.0, 0.0, 0.0);
+        for link in map.links() {
+            let estimate = if link.to == i {
+                poses[link.from] * link.from_to
+            } else if link.from == i {
+                poses[link.to] * link.from_to.inverse()
+            } else {
+                continue;
+            };
+            let w = link.position_weight(link_sigma_m);
+            sum += estimate.translation.vector * w;
+            weight += w;
+            let (s, c) = yaw_of(&estimate.rotation).sin_cos();
+            sin_sum += s;
+            cos_sum += c;
+        }
+        worst_m = worst_m.max((sum / weight - own.translation.vector).norm());
+        let yaw = sin_sum.atan2(cos_sum);
+        worst_rad = worst_rad.max(wrapped_delta(yaw, yaw_of(&own.rotation), std::f64::consts::TAU).abs());
+    }
+    (worst_m, worst_rad)
+}
+
+#[test]
+fn a_map_with_weak_links_is_solved_to_the_weighted_fixed_point() {
+    for seed in 1..=4 {
+        let graph = random_graph_with_gaps(seed, 80, 1 + 2 * seed as usize, 0.1);
+        assert!(graph.unmeasured_m.iter().any(|&u| u > 0.0), "seed {seed} has a gap");
+        for (params, how) in [(bounded(97), "bounded"), (ExperienceMapParams::default(), "default settings")] {
+            let mut map = graph.build(&params);
+            settle(&mut map, 1_000_000);
+            let (m, rad) = fixed_point_residual(&map);
+            eprintln!("DIAG seed {seed} {how}: {m:.2e} m, {rad:.2e} rad from the weighted fixed point");
+            assert!(m < 1e-3 && rad < 1e-4, "seed {seed}, {how}: {m:.2e} m, {rad:.2e} rad from the fixed point");
+        }
     }
 }
