@@ -72,7 +72,8 @@ pub struct ClosureGate {
     /// metres: a link made now carries it ([`Link::unmeasured_m`]).
     pub unmeasured_m: f64,
     /// When the estimate's σ last started again (its last move to a recognised experience or re-anchoring, or the
-    /// start), µs: experiences made since were placed by the same dead reckoning and share its error.
+    /// start), µs: experiences made since were placed by the same dead reckoning and share its error up to their
+    /// making (the fusion weighs only the error relative to them).
     pub chain_start_us: u64,
 }
 
@@ -428,7 +429,10 @@ impl ExperienceMap {
     /// experience made since the estimate's σ last started again (`gate.chain_start_us`) was placed by the same
     /// dead reckoning, so it shares the estimate's error up to its making (its own σ then) and only the σ grown
     /// since is relative; an older one is independent of it (the whole σ). The offset from the experience is scaled
-    /// by σ_view² / (σ_view² + σ_rel²), and the likelihood is that of the offset with variance σ_rel² + σ_view².
+    /// by σ_view² / (σ_view² + σ_rel²), and the hypothesis weighs exp(−d² / 2(σ_rel² + σ_view²)), d the offset.
+    /// (Without the Gaussian's normalisation, which would favour the experiences the estimate just made only
+    /// because they share its error: that held closures back on the pipeline demo, 0.58 × dead reckoning
+    /// against 0.44.)
     /// So an experience passed moments ago on this very path neither pulls the estimate back to it nor outweighs
     /// an independent one; a certain estimate weighs only the experiences next to it, which is the fusion with
     /// the nearest one; an uncertain one (after lost motion) goes where the view's independent experiences put it,
@@ -451,8 +455,7 @@ impl ExperienceMap {
         };
         let view_sigma_m = self.params.closure_view_sigma_m;
         let at = estimate.translation.vector;
-        let dims = if gate.depth_measured { 2.0 } else { 3.0 };
-        // Per experience: the log-likelihood of the estimate (up to a constant), the fused position and its σ.
+        // Per experience: the log-weight of its hypothesis, the fused position and its σ.
         let component = |id: usize| {
             let e = &self.experiences[id];
             let relative_m =
@@ -468,7 +471,7 @@ impl ExperienceMap {
             let fused = Vector3::new(p.x + w * d.x, p.y + w * d.y, z);
             // The shared part of σ stays; the relative part is fused: σ_rel² · w = σ_rel² σ_view² / (σ_rel² + σ_view²).
             let sigma_m = (gate.sigma_m - relative_m) + relative_m * w.sqrt();
-            (-d.norm_squared() / (2.0 * var) - 0.5 * dims * var.ln(), fused, sigma_m)
+            (-d.norm_squared() / (2.0 * var), fused, sigma_m)
         };
         let mut explaining: Vec<usize> = view
             .and_then(|v| self.by_view.get(&v))

@@ -158,7 +158,7 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
         "after the loss {just_after:.2} m; 2 m later {later:.2} m (without re-anchoring {just_after_without:.2} m, \
          {later_without:.2} m)"
     );
-    assert!(just_after_without > 2.0, "the loss puts the estimate {just_after_without:.2} m off");
+    assert!(just_after_without > 1.5, "the loss puts the estimate {just_after_without:.2} m off");
     let lost_m = 8.0 * 0.4;
     assert!(later < 0.25 * lost_m, "2 m of travel later the estimate is still {later:.2} m off");
     assert!(later < later_without - 0.5, "re-anchoring helps: {later:.2} m against {later_without:.2} m");
