@@ -493,7 +493,7 @@ impl Correction {
         }
     }
 
-    /// c − L t (the links' weighted estimates minus the positions, per experience) into a fresh solver's
+    /// c − L_w t (the links' weighted estimates minus the positions, per experience) into a fresh solver's
     /// right-hand side.
     fn position_residual(&mut self, budget: &mut u64) {
         let terms = &self.graph.terms;
