@@ -199,13 +199,12 @@ impl Graph {
     /// (3 lanes) weighs them.
     fn laplacian(&self, lanes: usize) -> Laplacian<'_> {
         if lanes == 1 {
-            Laplacian { degree: &self.degree, pivot: &self.pivot, tree_weight: None, weighted: false }
+            Laplacian { degree: &self.degree, pivot: &self.pivot, tree_weight: None }
         } else {
             Laplacian {
                 degree: &self.position_degree,
                 pivot: &self.position_pivot,
                 tree_weight: Some(&self.tree_weight),
-                weighted: true,
             }
         }
     }
@@ -215,9 +214,8 @@ impl Graph {
 struct Laplacian<'a> {
     degree: &'a [f64],
     pivot: &'a [f64],
-    /// The off-diagonal magnitude of each experience's tree link (1 when links are not weighted).
+    /// The off-diagonal magnitude of each experience's tree link; `None`: links are not weighted (all 1).
     tree_weight: Option<&'a [f64]>,
-    weighted: bool,
 }
 
 impl Laplacian<'_> {
@@ -226,7 +224,7 @@ impl Laplacian<'_> {
     }
 
     fn weight(&self, term: &Term) -> f64 {
-        if self.weighted {
+        if self.tree_weight.is_some() {
             term.weight
         } else {
             1.0
