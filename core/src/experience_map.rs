@@ -23,7 +23,7 @@ use thiserror::Error;
 
 use super::correction::{Correction, CorrectionError, Progress, UNITS_PER_LINK_RELAXATION};
 use super::params::{ExperienceMapParams, Params};
-use super::pose_cells::{cell_distance, wrapped_delta, CellCoord};
+use super::pose_cells::{wrapped_delta, CellCoord};
 
 /// One experience.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -344,16 +344,33 @@ impl ExperienceMap {
         self.correction.as_deref()
     }
 
-    /// Wrapped 4-D pose-cell distance, cells.
-    pub fn cell_distance(&self, a: CellCoord, b: CellCoord) -> f64 {
-        cell_distance(a, b, self.dims)
+    /// How far apart two pose-cell centres are against per-axis thresholds (horizontal metres, depth metres, yaw
+    /// radians): √((d_xy / xy_m)² + (d_z / z_m)² + (d_yaw / yaw_rad)²), each axis wrapped and converted with the
+    /// cell sizes. At most 1 is within the thresholds.
+    pub fn separation(&self, a: CellCoord, b: CellCoord, [xy_m, z_m, yaw_rad]: [f64; 3]) -> f64 {
+        let d = |a: f64, b: f64, axis: usize| wrapped_delta(a, b, self.dims[axis] as f64);
+        let [xy, z, yaw] = self.cell_size;
+        let horizontal = d(a.x, b.x, 0).hypot(d(a.y, b.y, 1)) * xy / xy_m;
+        let depth = d(a.z, b.z, 2) * z / z_m;
+        let turn = d(a.yaw, b.yaw, 3) * yaw / yaw_rad;
+        (horizontal * horizontal + depth * depth + turn * turn).sqrt()
+    }
+
+    fn create_thresholds(&self) -> [f64; 3] {
+        let p = &self.params;
+        [p.create_distance_m, p.create_depth_m, p.create_yaw_rad]
+    }
+
+    fn match_thresholds(&self) -> [f64; 3] {
+        let p = &self.params;
+        [p.match_distance_m, p.match_depth_m, p.match_yaw_rad]
     }
 
     /// Applies the creation and loop-closure rules for the decoded centre `cell`, the active view cell `view` and
     /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed.
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
-    /// `match_threshold_cells`); where the body is relative to it comes from geometry the view injections cannot
+    /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`); where the body is relative to it comes from geometry the view injections cannot
     /// bias. The estimate (the current experience composed with the odometry since it) is fused with what the
     /// recognition says, that the body is at one of the view's experiences within `closure_view_sigma_m` (and at
     /// the chosen one's heading within `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it
@@ -374,21 +391,21 @@ impl ExperienceMap {
         self.sigma_m = gate.sigma_m;
         let estimate = self.experiences[self.current].map_from_experience * current_from_body;
         let cur = &self.experiences[self.current];
-        let d_current = self.cell_distance(cell, cur.cell);
         let view_changed = view != cur.view;
-        if !view_changed && d_current <= self.params.create_threshold_cells {
+        if !view_changed && self.separation(cell, cur.cell, self.create_thresholds()) <= 1.0 {
             return MapChange::None;
         }
         // The closest experience of this view in pose-cell space.
+        let thresholds = self.match_thresholds();
         let best = view
             .and_then(|v| self.by_view.get(&v))
             .into_iter()
             .flatten()
-            .map(|&id| (id, self.cell_distance(cell, self.experiences[id].cell)))
+            .map(|&id| (id, self.separation(cell, self.experiences[id].cell, thresholds)))
             .filter(|&(id, _)| self.closure_plausible(id, &estimate, &gate))
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         match best {
-            Some((id, d)) if d <= self.params.match_threshold_cells => {
+            Some((id, d)) if d <= 1.0 => {
                 if id == self.current {
                     return MapChange::None;
                 }

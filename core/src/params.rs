@@ -153,11 +153,22 @@ impl Default for ViewCellParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperienceMapParams {
-    /// A new experience is created when the decoded pose-cell centre is farther than this from the current
-    /// experience's, cells (4-D distance with wrap; yaw counted in yaw cells).
-    pub create_threshold_cells: f64,
-    /// An experience of the active view cell closer than this (same metric) is re-used (a loop closure when new).
-    pub match_threshold_cells: f64,
+    /// A new experience is created when the decoded pose-cell centre has left the current experience's by these
+    /// per-axis thresholds: horizontally this far, metres (with wrap) …
+    pub create_distance_m: f64,
+    /// … in depth this far, metres …
+    pub create_depth_m: f64,
+    /// … and in yaw this far, radians; the axes combine as an ellipsoid: a new experience when
+    /// (d_xy / create_distance_m)² + (d_z / create_depth_m)² + (d_yaw / create_yaw_rad)² > 1.
+    pub create_yaw_rad: f64,
+    /// An experience of the active view cell whose pose-cell centre is within these thresholds of the decoded one
+    /// (the same ellipsoid) is re-used, a loop closure when newly linked: horizontally, metres …
+    pub match_distance_m: f64,
+    /// … in depth, metres (a view is recognised from a little above or below where it was learned; the depth
+    /// itself comes from the pressure sensor) …
+    pub match_depth_m: f64,
+    /// … and in yaw, radians.
+    pub match_yaw_rad: f64,
     /// A view cell must be active on this many consecutive view observations before the map takes it as the
     /// current view (a single wrong match then neither makes an experience nor closes a loop); ≥ 1. One suits a
     /// verified camera front end (precision near 1, views a metre apart); the template-id benchmark, with random
@@ -198,8 +209,12 @@ pub struct ExperienceMapParams {
 impl Default for ExperienceMapParams {
     fn default() -> Self {
         Self {
-            create_threshold_cells: 2.0,
-            match_threshold_cells: 3.0,
+            create_distance_m: 1.0,
+            create_depth_m: 0.5,
+            create_yaw_rad: 0.349,
+            match_distance_m: 1.5,
+            match_depth_m: 0.75,
+            match_yaw_rad: 0.524,
             view_confirmations: 1,
             view_max_age_s: 10.0,
             closure_view_sigma_m: 1.0,
@@ -379,8 +394,12 @@ impl Params {
         positive("view_cells.max_pending_view_age_s", v.max_pending_view_age_s)?;
 
         let e = &self.experience_map;
-        positive("experience_map.create_threshold_cells", e.create_threshold_cells)?;
-        positive("experience_map.match_threshold_cells", e.match_threshold_cells)?;
+        positive("experience_map.create_distance_m", e.create_distance_m)?;
+        positive("experience_map.create_depth_m", e.create_depth_m)?;
+        positive("experience_map.create_yaw_rad", e.create_yaw_rad)?;
+        positive("experience_map.match_distance_m", e.match_distance_m)?;
+        positive("experience_map.match_depth_m", e.match_depth_m)?;
+        positive("experience_map.match_yaw_rad", e.match_yaw_rad)?;
         check(
             "experience_map.view_max_age_s",
             e.view_max_age_s,

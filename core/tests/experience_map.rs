@@ -211,3 +211,62 @@ fn a_view_just_passed_on_the_same_path_does_not_pull_the_estimate_back() {
     assert!(x > 5.5, "x {x:.2} m: pulled back toward experiences its own odometry placed");
     assert!(sigma > 4.5, "σ {sigma:.2} m: the recognition made the estimate certain of what it already knew");
 }
+
+/// Whether a view recognised with the pose cells at `offset` (horizontal m, depth m, yaw rad) from where its
+/// experience was made re-uses that experience (a loop closure) or makes a new one, with cells of `cell_xy_m`.
+fn recognised_at(offset: (f64, f64, f64), cell_xy_m: f64) -> bool {
+    use hippo3d_core::experience_map::{ClosureGate, MapChange};
+    let cell_size = [cell_xy_m, 0.25, 10f64.to_radians()];
+    let at = |x_m: f64, z_m: f64, yaw_rad: f64| CellCoord {
+        x: 10.0 + x_m / cell_size[0],
+        y: 10.0,
+        z: 5.0 + z_m / cell_size[1],
+        yaw: 5.0 + yaw_rad / cell_size[2],
+    };
+    let mut map = ExperienceMap::new(&params(), [81, 81, 21, 36], cell_size, Isometry3::identity(), CELL, None, 0);
+    let (seen, _) = map.extend(0, Isometry3::translation(5.0, 0.0, 0.0), at(0.0, 0.0, 0.0), Some(0), 0, 0.0);
+    let (elsewhere, _) = map.extend(seen, Isometry3::translation(9.0, 0.0, 0.0), at(15.0, 0.0, 0.0), Some(1), 0, 0.0);
+    map.set_current(elsewhere);
+    let gate = ClosureGate {
+        path_m: 0.0,
+        sigma_m: 1.0,
+        yaw_sigma_rad: 0.1,
+        depth_measured: true,
+        base_m: 0.2,
+        sigmas: 0.0,
+        unmeasured_m: 0.0,
+        chain_start_us: 0,
+    };
+    let (d, z, yaw) = offset;
+    match map.update(at(d, z, yaw), Some(0), &Isometry3::identity(), 1, gate) {
+        MapChange::Moved { to, .. } => {
+            assert_eq!(to, seen);
+            true
+        }
+        MapChange::Created { .. } => false,
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
+/// The pose cells match an experience within per-axis thresholds in metres and radians (the defaults: 1.5 m
+/// horizontally, 0.75 m in depth, 30° in yaw, combined as an ellipsoid), whatever the size of a cell.
+#[test]
+fn an_experience_is_matched_within_per_axis_thresholds_in_metres_and_radians() {
+    for cell_xy_m in [0.5, 0.25] {
+        let cases = [
+            ((1.4, 0.0, 0.0), true),
+            ((1.6, 0.0, 0.0), false),
+            ((0.0, 0.7, 0.0), true),
+            ((0.0, 0.8, 0.0), false),
+            ((0.0, -0.7, 0.0), true),
+            ((0.0, 0.0, 25f64.to_radians()), true),
+            ((0.0, 0.0, 35f64.to_radians()), false),
+            // Within each threshold alone, but together outside the ellipsoid: (1.2/1.5)² + (0.6/0.75)² = 1.28.
+            ((1.0, 0.5, 0.0), true),
+            ((1.2, 0.6, 0.0), false),
+        ];
+        for (offset, matched) in cases {
+            assert_eq!(recognised_at(offset, cell_xy_m), matched, "offset {offset:?}, cells of {cell_xy_m} m");
+        }
+    }
+}
