@@ -370,14 +370,14 @@ impl ExperienceMap {
     /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed.
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
-    /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`); where the body is relative to it comes from geometry the view injections cannot
-    /// bias. The estimate (the current experience composed with the odometry since it) is fused with what the
-    /// recognition says, that the body is at one of the view's experiences within `closure_view_sigma_m` (and at
-    /// the chosen one's heading within `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it
-    /// is scaled by σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is
-    /// measured), and the fusions are weighted by how likely the estimate makes each experience
-    /// (`fuse_recognition`). So an uncertain estimate is pulled to where the view puts it and a
-    /// certain one is hardly moved. That holds for every move to an existing experience, along an existing link or
+    /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`]); where the body is
+    /// relative to it comes from geometry the view injections cannot bias. The estimate (the current experience
+    /// composed with the odometry since it) is fused with what the recognition says, that the body is at one of the
+    /// view's experiences within `closure_view_sigma_m` (and at the chosen one's heading within
+    /// `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it is scaled by
+    /// σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is measured), and
+    /// the fusions are weighted by how likely the estimate makes each experience (`fuse_recognition`). So an
+    /// uncertain estimate is pulled to where the view puts it and a certain one is hardly moved. That holds for every move to an existing experience, along an existing link or
     /// not; a loop closure's new link carries the fused pose.
     pub fn update(
         &mut self,
