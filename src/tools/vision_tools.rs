@@ -124,6 +124,10 @@ pub struct PrPoint {
     pub templates: usize,
     /// How far (metres, degrees) the wrongly matched templates' places were.
     pub false_match_offsets: Vec<(f64, f64)>,
+    /// Median distance from a right match's view to where its template was learned, metres (what a recognition
+    /// says about where the vehicle is: templates learned far apart are recognised far from where they were
+    /// learned); `None` without right matches.
+    pub right_match_offset_m: Option<f64>,
 }
 
 /// What `bench place-recognition` measured.
@@ -198,6 +202,7 @@ pub fn place_recognition(
         let mut made_at: Vec<usize> = Vec::new(); // template id → view index
         let (mut right, mut wrong, mut revisits, mut found) = (0, 0, 0, 0);
         let mut offsets = Vec::new();
+        let mut right_offsets_m = Vec::new();
         for (i, (pose, view)) in views.iter().enumerate() {
             let old = |j: usize| (pose.t_us - views[j].0.t_us) as f64 * 1e-6 >= min_age_s;
             let revisit = (0..i).any(|j| old(j) && same_place(pose, &views[j].0, metres, degrees));
@@ -210,6 +215,7 @@ pub fn place_recognition(
             if !obs.new && old(j) {
                 if same_place(pose, &views[j].0, metres, degrees) {
                     right += 1;
+                    right_offsets_m.push((pose.position - views[j].0.position).norm());
                     found += usize::from(revisit);
                 } else {
                     wrong += 1;
@@ -229,10 +235,12 @@ pub fn place_recognition(
             revisits,
             templates: made_at.len(),
             false_match_offsets: offsets,
+            right_match_offset_m: (!right_offsets_m.is_empty())
+                .then(|| crate::tools::bench_dives::median_and_worst(right_offsets_m).0),
         })
     };
     let (at, sweep): (f64, &[f64]) = if params.verify {
-        (params.min_inliers as f64, &[6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0])
+        (params.min_inliers as f64, &[6.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 60.0, 80.0])
     } else {
         (params.match_threshold, &[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6])
     };
@@ -259,14 +267,15 @@ impl PlaceRecognition {
                 self.detector, self.frames, self.views, self.mean_features, self.features_ms
             ),
             format!(
-                "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9}",
-                "threshold", "precision", "recall", "right", "wrong", "revisits", "templates"
+                "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9} {:>10}",
+                "threshold", "precision", "recall", "right", "wrong", "revisits", "templates", "right at m"
             ),
         ];
         for p in std::iter::once(&self.at_threshold).chain(&self.sweep) {
+            let offset = p.right_match_offset_m.map_or("-".to_string(), |m| format!("{m:.2}"));
             lines.push(format!(
-                "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9}",
-                p.threshold, p.precision, p.recall, p.true_matches, p.false_matches, p.revisits, p.templates
+                "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9} {:>10}",
+                p.threshold, p.precision, p.recall, p.true_matches, p.false_matches, p.revisits, p.templates, offset
             ));
         }
         lines.join("\n")
