@@ -377,8 +377,9 @@ impl ExperienceMap {
     /// `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it is scaled by
     /// σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is measured), and
     /// the fusions are weighted by how likely the estimate makes each experience (`fuse_recognition`). So an
-    /// uncertain estimate is pulled to where the view puts it and a certain one is hardly moved. That holds for every move to an existing experience, along an existing link or
-    /// not; a loop closure's new link carries the fused pose.
+    /// uncertain estimate is pulled to where the view puts it and a certain one is hardly moved. That holds for
+    /// every move to an existing experience, along an existing link or not; a loop closure's new link carries the
+    /// fused pose.
     pub fn update(
         &mut self,
         cell: CellCoord,
@@ -579,8 +580,8 @@ impl ExperienceMap {
     /// the map has always been corrected). A larger map, or one with a link across unmeasured motion (weak in
     /// position, [`Link::position_weight`]: sweeps would converge across it only slowly and stop short of it by
     /// their tolerance), runs the bounded solve ([`crate::correction`]) for at most
-    /// `correction_budget_links_per_step` link relaxations of work towards the (weighted) fixed point; the map changes when it is done, and a loop closed
-    /// meanwhile is corrected by the next solve.
+    /// `correction_budget_links_per_step` link relaxations of work towards the (weighted) fixed point; the map
+    /// changes when it is done, and a loop closed meanwhile is corrected by the next solve.
     ///
     /// Returns the sweeps run (0 when the solve ran instead) and the largest move of the last sweep, or of the
     /// solve when it finished in this step, metres.

@@ -180,7 +180,8 @@ pub struct ExperienceMapParams {
     /// One-sigma distance from the recognised experience at which the body is when its view is recognised (a
     /// place is recognised over about this much of the path around where its view was learned): a move to a
     /// recognised experience fuses the estimate with "at one of the view's experiences", each by this and the
-    /// estimate's σ relative to it, weighted by how likely the estimate makes each ([`crate::experience_map::ExperienceMap::update`]), metres.
+    /// estimate's σ relative to it, weighted by how likely the estimate makes each
+    /// ([`crate::experience_map::ExperienceMap::update`]), metres.
     pub closure_view_sigma_m: f64,
     /// The same for the heading, radians.
     pub closure_view_sigma_yaw_rad: f64,

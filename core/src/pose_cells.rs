@@ -592,12 +592,6 @@ impl std::fmt::Debug for PoseCells {
     }
 }
 
-/// Wrapped 4-D distance between two points of a network of size `dims`, cells.
-pub fn cell_distance(a: CellCoord, b: CellCoord, dims: [usize; AXES]) -> f64 {
-    let (a, b) = (a.as_array(), b.as_array());
-    (0..AXES).map(|i| wrapped_delta(a[i], b[i], dims[i] as f64).powi(2)).sum::<f64>().sqrt()
-}
-
 /// Wrapped difference a − b on a ring of length n, in (−n/2, n/2].
 pub fn wrapped_delta(a: f64, b: f64, n: f64) -> f64 {
     let d = (a - b).rem_euclid(n);
