@@ -128,6 +128,24 @@ pub struct PrPoint {
     /// says about where the vehicle is: templates learned far apart are recognised far from where they were
     /// learned); `None` without right matches.
     pub right_match_offset_m: Option<f64>,
+    /// Along its template's first stretch (the path, horizontal, from where the template was learned to where the
+    /// next one was, over which it stayed the newest), where a right match's view is, metres from the learning
+    /// place (positive ahead): the mean (a bias), the median of its size, and the median size of its offset from
+    /// the stretch's middle. Which place a recognition stands for: these show that a template is recognised around
+    /// where it was learned, not anywhere along the stretch it was kept over. `None` without right matches on
+    /// stretches of at least `MIN_STRETCH_M`.
+    pub along_mean_m: Option<f64>,
+    /// See `along_mean_m`.
+    pub along_abs_m: Option<f64>,
+    /// See `along_mean_m`.
+    pub along_from_middle_m: Option<f64>,
+}
+
+/// The shortest stretch (metres) whose direction is taken for the along-stretch offsets.
+const MIN_STRETCH_M: f64 = 0.3;
+
+fn median(values: Vec<f64>) -> Option<f64> {
+    (!values.is_empty()).then(|| crate::tools::bench_dives::median_and_worst(values).0)
 }
 
 /// What `bench place-recognition` measured.
@@ -203,12 +221,20 @@ pub fn place_recognition(
         let (mut right, mut wrong, mut revisits, mut found) = (0, 0, 0, 0);
         let mut offsets = Vec::new();
         let mut right_offsets_m = Vec::new();
+        // Along-stretch offsets from the learning place, and stretch lengths.
+        let mut along_m: Vec<(f64, f64)> = Vec::new();
+        // Per template, the true positions of the views that matched it while it was the newest template.
+        let mut stretches: Vec<Vec<Vector3<f64>>> = Vec::new();
         for (i, (pose, view)) in views.iter().enumerate() {
             let old = |j: usize| (pose.t_us - views[j].0.t_us) as f64 * 1e-6 >= min_age_s;
             let revisit = (0..i).any(|j| old(j) && same_place(pose, &views[j].0, metres, degrees));
             let obs = front.match_view(pose.t_us, view.clone())?;
             if obs.new {
                 made_at.push(i);
+                stretches.push(Vec::new());
+            }
+            if obs.template as usize + 1 == made_at.len() {
+                stretches[obs.template as usize].push(pose.position);
             }
             revisits += usize::from(revisit);
             let j = made_at[obs.template as usize];
@@ -216,6 +242,14 @@ pub fn place_recognition(
                 if same_place(pose, &views[j].0, metres, degrees) {
                     right += 1;
                     right_offsets_m.push((pose.position - views[j].0.position).norm());
+                    let stretch = &stretches[obs.template as usize];
+                    if let (Some(first), Some(last)) = (stretch.first(), stretch.last()) {
+                        let ahead = (last - first).xy();
+                        let length_m = ahead.norm();
+                        if length_m >= MIN_STRETCH_M {
+                            along_m.push(((pose.position - first).xy().dot(&ahead) / length_m, length_m));
+                        }
+                    }
                     found += usize::from(revisit);
                 } else {
                     wrong += 1;
@@ -235,8 +269,11 @@ pub fn place_recognition(
             revisits,
             templates: made_at.len(),
             false_match_offsets: offsets,
-            right_match_offset_m: (!right_offsets_m.is_empty())
-                .then(|| crate::tools::bench_dives::median_and_worst(right_offsets_m).0),
+            right_match_offset_m: median(right_offsets_m),
+            along_mean_m: (!along_m.is_empty())
+                .then(|| along_m.iter().map(|(a, _)| a).sum::<f64>() / along_m.len() as f64),
+            along_abs_m: median(along_m.iter().map(|(a, _)| a.abs()).collect()),
+            along_from_middle_m: median(along_m.iter().map(|(a, l)| (a - l / 2.0).abs()).collect()),
         })
     };
     let (at, sweep): (f64, &[f64]) = if params.verify {
@@ -267,15 +304,35 @@ impl PlaceRecognition {
                 self.detector, self.frames, self.views, self.mean_features, self.features_ms
             ),
             format!(
-                "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9} {:>10}",
-                "threshold", "precision", "recall", "right", "wrong", "revisits", "templates", "right at m"
+                "{:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>9} {:>10} {:>12} {:>13} {:>13}",
+                "threshold",
+                "precision",
+                "recall",
+                "right",
+                "wrong",
+                "revisits",
+                "templates",
+                "right at m",
+                "along mean m",
+                "|along| med m",
+                "from middle m"
             ),
         ];
         for p in std::iter::once(&self.at_threshold).chain(&self.sweep) {
-            let offset = p.right_match_offset_m.map_or("-".to_string(), |m| format!("{m:.2}"));
+            let metres = |m: Option<f64>| m.map_or("-".to_string(), |m| format!("{m:.2}"));
             lines.push(format!(
-                "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9} {:>10}",
-                p.threshold, p.precision, p.recall, p.true_matches, p.false_matches, p.revisits, p.templates, offset
+                "{:>9.2} {:>9.3} {:>7.3} {:>6} {:>6} {:>8} {:>9} {:>10} {:>12} {:>13} {:>13}",
+                p.threshold,
+                p.precision,
+                p.recall,
+                p.true_matches,
+                p.false_matches,
+                p.revisits,
+                p.templates,
+                metres(p.right_match_offset_m),
+                metres(p.along_mean_m),
+                metres(p.along_abs_m),
+                metres(p.along_from_middle_m)
             ));
         }
         lines.join("\n")
