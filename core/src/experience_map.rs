@@ -135,11 +135,11 @@ pub enum MapChange {
         to: usize,
         /// A new link was made (a loop closure); `None` when the two were already linked.
         new_link: Option<usize>,
-        /// Where the body now is relative to `to`, yaw-only: the estimate fused with the recognition
-        /// ([`ExperienceMap::update`]).
+        /// Where the body now is relative to `to`, yaw-only: the estimate ([`ExperienceMap::update`]), or the
+        /// estimate placed by a visit of a recognised view ([`ExperienceMap::place_visit`]).
         body_in_to: Isometry3<f64>,
-        /// One-sigma position uncertainty of the fused estimate, metres: the estimate's σ fused with the
-        /// recognition's, widened by how far apart the view's experiences that could explain it are.
+        /// One-sigma position uncertainty of the body now, metres: the estimate's, or after a visit, the estimate's
+        /// σ fused with the view's.
         sigma_m: f64,
     },
 }
@@ -370,16 +370,11 @@ impl ExperienceMap {
     /// the odometry since the current experience (`current_from_body`, yaw-only). Returns what changed.
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
-    /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`]); where the body is
-    /// relative to it comes from geometry the view injections cannot bias. The estimate (the current experience
-    /// composed with the odometry since it) is fused with what the recognition says, that the body is at one of the
-    /// view's experiences within `closure_view_sigma_m` (and at the chosen one's heading within
-    /// `closure_view_sigma_yaw_rad`): per experience, the estimate's offset from it is scaled by
-    /// σ_view² / (σ_view² + σ²) per axis (σ the estimate's, [`ClosureGate`]; depth is kept when it is measured), and
-    /// the fusions are weighted by how likely the estimate makes each experience (`fuse_recognition`). So an
-    /// uncertain estimate is pulled to where the view puts it and a certain one is hardly moved. That holds for
-    /// every move to an existing experience, along an existing link or not; a loop closure's new link carries the
-    /// fused pose.
+    /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
+    /// allows); the move keeps the estimate (the current experience composed with the odometry since it), which
+    /// the injections cannot bias, and a loop closure's new link carries it. Where a recognition puts the body is
+    /// measured when its visit ends ([`ExperienceMap::place_visit`]), not at each move: a view is recognised along
+    /// a stretch, and the pose cells' choice within it follows the estimate's own error.
     pub fn update(
         &mut self,
         cell: CellCoord,
@@ -411,7 +406,8 @@ impl ExperienceMap {
                     return MapChange::None;
                 }
                 let from = self.current;
-                let (body_in_to, sigma_m) = self.fuse_recognition(view, id, &estimate, &gate);
+                let body_in_to = self.experiences[id].map_from_experience.inverse() * estimate;
+                let sigma_m = gate.sigma_m;
                 let new_link = if self.linked(from, id) {
                     None
                 } else {
@@ -434,35 +430,42 @@ impl ExperienceMap {
         e.links_out.iter().chain(&e.links_in).any(|&l| self.links[l].from == b || self.links[l].to == b)
     }
 
-    /// Where the body is after recognising `view` at experience `to` (the pose cells' choice), relative to `to`
-    /// (yaw-only), and the σ of that, metres.
+    /// A visit of a recognised view has ended: the view was seen from one place to another, the pose cells chose
+    /// experience `chosen` of it meanwhile, and `current_from_middle` is the odometry at the middle of the visit,
+    /// relative to the current experience (yaw-only). A template is recognised around the place where it was
+    /// learned, from before it to after it (`bench place-recognition`: the mean offset of right matches along the
+    /// stretch their template was kept over is under 0.1 m from its learning place), not anywhere along that
+    /// stretch. So the visit's middle is matched, within `closure_view_sigma_m`, with the first experience of the
+    /// run `chosen` belongs to ([`ExperienceMap::run_start`]): where the template was learned, or where a
+    /// look-alike place was first taken for it.
     ///
-    /// A view is recognised over a stretch of the site, so the recognition says "at one of this view's
-    /// experiences, within `closure_view_sigma_m`": a mixture, one Gaussian per experience of the view that the
-    /// gate allows. Its product with the estimate is a mixture of the per-experience fusions, each weighted by how
-    /// likely the estimate makes that experience. The body is put at that mixture's mean; its σ is the fusions'
-    /// σ widened by their spread around the mean (horizontal).
+    /// What the visit can correct is the estimate's error relative to that experience: all of σ for an experience
+    /// made before the estimate's σ last started again (`gate.chain_start_us`), only the part grown since it was
+    /// made for a later one (it was placed by the same dead reckoning). The middle's offset from the experience is
+    /// scaled by σ_view² / (σ_view² + σ_rel²) (depth is kept when it is measured) and the body moves with it; the
+    /// heading moves with the visit's heading offset from the experience, scaled by `closure_view_sigma_yaw_rad`
+    /// the same way, when the two agree within `match_yaw_rad` (a downward camera recognises a place at any
+    /// heading; then only the position is fused).
     ///
-    /// Per experience, what the recognition can correct is the estimate's error *relative to* the experience: an
-    /// experience made since the estimate's σ last started again (`gate.chain_start_us`) was placed by the same
-    /// dead reckoning, so it shares the estimate's error up to its making (its own σ then) and only the σ grown
-    /// since is relative; an older one is independent of it (the whole σ). The offset from the experience is scaled
-    /// by σ_view² / (σ_view² + σ_rel²), and the hypothesis weighs exp(−d² / 2(σ_rel² + σ_view²)), d the offset.
-    /// (Without the Gaussian's normalisation, which would favour the experiences the estimate just made only
-    /// because they share its error: that held closures back on the pipeline demo, 0.58 × dead reckoning
-    /// against 0.44.)
-    /// So an experience passed moments ago on this very path neither pulls the estimate back to it nor outweighs
-    /// an independent one; a certain estimate weighs only the experiences next to it, which is the fusion with
-    /// the nearest one; an uncertain one (after lost motion) goes where the view's independent experiences put it,
-    /// with the σ that leaves. Depth is kept when it is measured; the heading is fused with `to`'s by
-    /// `closure_view_sigma_yaw_rad`.
-    fn fuse_recognition(
-        &self,
-        view: Option<usize>,
-        to: usize,
-        estimate: &Isometry3<f64>,
-        gate: &ClosureGate,
-    ) -> (Isometry3<f64>, f64) {
+    /// The body is then placed relative to that experience ([`MapChange::Moved`]; a loop closure when the two were
+    /// not linked). `None` when the visit's middle is farther from it than the gate allows ([`ClosureGate`]).
+    /// # Panics
+    /// If `chosen` is not an experience of this map.
+    pub fn place_visit(
+        &mut self,
+        chosen: usize,
+        current_from_middle: &Isometry3<f64>,
+        current_from_body: &Isometry3<f64>,
+        t_us: u64,
+        gate: ClosureGate,
+    ) -> Option<MapChange> {
+        let anchor = self.run_start(chosen);
+        let map_from_current = self.experiences[self.current].map_from_experience;
+        let middle = map_from_current * current_from_middle;
+        let body = map_from_current * current_from_body;
+        if !self.closure_plausible(anchor, &middle, &gate) {
+            return None;
+        }
         let keep = |sigma: f64, view_sigma: f64| {
             let (s2, v2) = (sigma * sigma, view_sigma * view_sigma);
             if s2 + v2 > 0.0 {
@@ -471,49 +474,48 @@ impl ExperienceMap {
                 1.0
             }
         };
-        let view_sigma_m = self.params.closure_view_sigma_m;
-        let at = estimate.translation.vector;
-        // Per experience: the log-weight of its hypothesis, the fused position and its σ.
-        let component = |id: usize| {
-            let e = &self.experiences[id];
-            let relative_m =
-                if e.t_us >= gate.chain_start_us { (gate.sigma_m - e.sigma_m).max(0.0) } else { gate.sigma_m };
-            let var = (relative_m * relative_m + view_sigma_m * view_sigma_m).max(f64::MIN_POSITIVE);
-            let w = keep(relative_m, view_sigma_m);
-            let p = e.map_from_experience.translation.vector;
-            let mut d = at - p;
-            if gate.depth_measured {
-                d.z = 0.0;
-            }
-            let z = if gate.depth_measured { at.z } else { p.z + w * d.z };
-            let fused = Vector3::new(p.x + w * d.x, p.y + w * d.y, z);
-            // The shared part of σ stays; the relative part is fused: σ_rel² · w = σ_rel² σ_view² / (σ_rel² + σ_view²).
-            let sigma_m = (gate.sigma_m - relative_m) + relative_m * w.sqrt();
-            (-d.norm_squared() / (2.0 * var), fused, sigma_m)
+        let e = &self.experiences[anchor];
+        let relative_m = if e.t_us >= gate.chain_start_us { (gate.sigma_m - e.sigma_m).max(0.0) } else { gate.sigma_m };
+        let w = keep(relative_m, self.params.closure_view_sigma_m);
+        let mut offset = middle.translation.vector - e.map_from_experience.translation.vector;
+        if gate.depth_measured {
+            offset.z = 0.0;
+        }
+        let position = body.translation.vector - (1.0 - w) * offset;
+        let yaw_offset =
+            wrapped_delta(yaw_of(&middle.rotation), yaw_of(&e.map_from_experience.rotation), std::f64::consts::TAU);
+        let yaw_shift = if yaw_offset.abs() <= self.params.match_yaw_rad {
+            (1.0 - keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad)) * yaw_offset
+        } else {
+            0.0
         };
-        let mut explaining: Vec<usize> = view
-            .and_then(|v| self.by_view.get(&v))
-            .into_iter()
-            .flatten()
-            .copied()
-            .filter(|&id| id != to && self.closure_plausible(id, estimate, gate))
-            .collect();
-        explaining.push(to);
-        let components: Vec<(f64, Vector3<f64>, f64)> = explaining.iter().map(|&id| component(id)).collect();
-        let best = components.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max);
-        let weighted: Vec<(f64, Vector3<f64>, f64)> =
-            components.iter().map(|&(log_l, fused, sigma_m)| ((log_l - best).exp(), fused, sigma_m)).collect();
-        let weight: f64 = weighted.iter().map(|(wi, ..)| wi).sum();
-        let mean = weighted.iter().fold(Vector3::zeros(), |acc, (wi, m, _)| acc + m * *wi) / weight;
-        let spread_var = weighted.iter().map(|(wi, m, _)| wi * (m - mean).xy().norm_squared()).sum::<f64>() / weight;
-        let fused_sigma_m = weighted.iter().map(|(wi, _, s)| wi * s).sum::<f64>() / weight;
-        let sigma_m = fused_sigma_m.hypot(spread_var.sqrt());
+        let fused = level_pose(position, yaw_of(&body.rotation) - yaw_shift);
+        let body_in_to = e.map_from_experience.inverse() * fused;
+        let sigma_m = (gate.sigma_m - relative_m) + relative_m * w.sqrt();
+        let from = self.current;
+        let new_link = if from == anchor || self.linked(from, anchor) {
+            None
+        } else {
+            Some(self.close_loop(from, anchor, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
+        };
+        self.current = anchor;
+        Some(MapChange::Moved { from, to: anchor, new_link, body_in_to, sigma_m })
+    }
 
-        let map_from_to = &self.experiences[to].map_from_experience;
-        let seen_yaw = yaw_of(&(map_from_to.inverse() * estimate).rotation);
-        let yaw =
-            yaw_of(&map_from_to.rotation) + keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad) * seen_yaw;
-        (map_from_to.inverse() * level_pose(mean, yaw), sigma_m)
+    /// The first experience of the run that `id` belongs to: the experiences of its view made one after the
+    /// other, each from the one before. For a run made when the view's template was learned, that is the
+    /// experience made where it was learned.
+    pub fn run_start(&self, id: usize) -> usize {
+        let view = self.experiences[id].view;
+        let mut e = id;
+        while let Some(&link) = self.experiences[e].links_in.first() {
+            let before = self.links[link].from;
+            if before >= e || self.experiences[before].view != view {
+                break;
+            }
+            e = before;
+        }
+        e
     }
 
     /// Whether re-using experience `id` is plausible: an experience already linked to the current one always is;

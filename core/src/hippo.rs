@@ -230,6 +230,62 @@ pub struct Hippo3d {
     /// (`relocalisation.reanchor_sigma_m`).
     #[serde(default)]
     reanchor: Relocalisation,
+    /// The current visit of a view cell: its consecutive observations so far.
+    #[serde(default)]
+    visit: Option<ViewVisit>,
+}
+
+/// Consecutive observations of one view cell, with the odometry poses (NED metres, yaw radians) of the first and
+/// the last: at its end, where the view was recognised ([`ExperienceMap::place_visit`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ViewVisit {
+    view_cell: usize,
+    /// The view cell was new at the visit's first observation: the visit is where its template was learned.
+    learned: bool,
+    /// The last experience of the view that the pose cells chose during the visit (a recognition they agree
+    /// with).
+    #[serde(default)]
+    agreed: Option<usize>,
+    first: Isometry3<f64>,
+    last: Isometry3<f64>,
+    /// Another view cell observed once since the last observation of this one, where (odometry) and whether it
+    /// was new: one observation of another view (a wrong match, as a front end makes) does not end a visit; a
+    /// second one does, and the next visit starts from it.
+    #[serde(default)]
+    interrupted: Option<(usize, bool, Isometry3<f64>)>,
+}
+
+impl ViewVisit {
+    /// Follows an observation of `cell` (`is_new`: just learned) at the odometry pose `at` in the visit under way;
+    /// returns the visit that this observation ended, if any.
+    fn observe(visit: &mut Option<ViewVisit>, cell: usize, is_new: bool, at: Isometry3<f64>) -> Option<ViewVisit> {
+        match visit {
+            Some(v) if v.view_cell == cell => {
+                v.last = at;
+                v.interrupted = None;
+                None
+            }
+            Some(v) if v.interrupted.is_none() => {
+                v.interrupted = Some((cell, is_new, at));
+                None
+            }
+            _ => {
+                let (view_cell, learned, first) = match visit.as_ref().and_then(|v| v.interrupted) {
+                    Some((other, new, first)) if other == cell => (other, new, first),
+                    _ => (cell, is_new, at),
+                };
+                visit.replace(ViewVisit { view_cell, learned, agreed: None, first, last: at, interrupted: None })
+            }
+        }
+    }
+
+    /// The odometry pose at the visit's middle (level).
+    fn middle(&self) -> Isometry3<f64> {
+        let (a, b) = (&self.first, &self.last);
+        let yaw_a = yaw_of(&a.rotation);
+        let yaw = yaw_a + 0.5 * wrapped_delta(yaw_of(&b.rotation), yaw_a, std::f64::consts::TAU);
+        level_pose((a.translation.vector + b.translation.vector) / 2.0, yaw)
+    }
 }
 
 fn yes() -> bool {
@@ -315,6 +371,7 @@ impl Hippo3d {
             relocalisation: None,
             depth_datum_m: None,
             reanchor: Relocalisation::default(),
+            visit: None,
             params,
         })
     }
@@ -354,6 +411,7 @@ impl Hippo3d {
         self.dropped_views = 0;
         self.active_view = None;
         self.view_streak = None;
+        self.visit = None;
         self.last_view_us = None;
         self.last_view_t_us = None;
         self.relocalisation = Some(Relocalisation::default());
@@ -472,9 +530,16 @@ impl Hippo3d {
         let dropped_views = std::mem::take(&mut self.dropped_views) + waiting - self.pending_views.len();
         let mut views = Vec::with_capacity(self.pending_views.len());
         let mut recognised = Vec::new();
+        if input.lost_s > 0.0 {
+            self.visit = None; // odometry cannot relate the places before the loss to the body now
+        }
+        let odom_now = level_pose(position, yaw_now);
+        let mut ended_visit = None;
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
+            ended_visit =
+                ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now).or(ended_visit);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
@@ -493,56 +558,39 @@ impl Hippo3d {
         let max_age_us = (self.params.experience_map.view_max_age_s * 1e6) as u64;
         if self.last_view_us.is_none_or(|t| input.t_us.saturating_sub(t) > max_age_us) {
             self.active_view = None;
+            ended_visit = self.visit.take().or(ended_visit);
         }
 
         // Pose cells.
         self.pose_cells.step(&motion);
         let centre = self.pose_cells.decode();
 
-        // Experience map.
-        let odom_now = level_pose(position, yaw_now);
-        let u = &self.params.uncertainty;
-        let sigma_m = self.position_sigma(&state);
-        let gate = ClosureGate {
-            path_m: state.path_m,
-            sigma_m,
-            yaw_sigma_rad: self.yaw_sigma(&state, input.t_us),
-            depth_measured: input.depth_m.is_some(),
-            base_m: u.base_m,
-            sigmas: u.max_closure_sigmas,
-            unmeasured_m: state.unmeasured_since_experience_m,
-            chain_start_us: state.sigma_since_us,
-        };
-        let map = self.map.as_mut().expect("the map exists once odometry has started");
-        let current_from_body = state.odom_at_experience.inverse() * odom_now;
-        let published_before = map.current_experience().map_from_experience * current_from_body;
-        let change = map.update(centre, self.active_view, &current_from_body, input.t_us, gate);
-        let moved = matches!(change, MapChange::Moved { .. });
-        match change {
-            MapChange::None => {}
-            MapChange::Created { id, link } => {
-                state.odom_at_experience = odom_now;
-                state.unmeasured_since_experience_m = 0.0;
-                events.push(MapEvent::NewExperience { id, view: self.active_view });
-                events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
-            }
-            MapChange::Moved { from, to, new_link, body_in_to, sigma_m: fused_sigma_m } => {
-                state.odom_at_experience = odom_now * body_in_to.inverse();
-                state.unmeasured_since_experience_m = 0.0;
-                state.sigma_growth_m = (fused_sigma_m - u.base_m).max(0.0);
-                state.sigma_since_us = input.t_us;
-                if new_link.is_some() {
-                    events.push(MapEvent::NewLink { from, to });
-                    let after = map.experiences()[to].map_from_experience * body_in_to;
-                    events.push(MapEvent::LoopClosure {
-                        from,
-                        to,
-                        jump_m: (after.translation.vector - published_before.translation.vector).norm(),
-                    });
-                    state.closure_t_us = input.t_us;
-                }
+        // Experience map: first where the visit that just ended puts the body, then the pose cells' choice.
+        let map = self.map.as_ref().expect("the map exists once odometry has started");
+        let published_before =
+            map.current_experience().map_from_experience * state.odom_at_experience.inverse() * odom_now;
+        let mut moved = false;
+        if let Some((visit, agreed)) = ended_visit.filter(|v| !v.learned).and_then(|v| v.agreed.map(|a| (v, a))) {
+            let gate = self.closure_gate(&state, input);
+            let map = self.map.as_mut().expect("the map exists once odometry has started");
+            let current_from_middle = state.odom_at_experience.inverse() * visit.middle();
+            let current_from_body = state.odom_at_experience.inverse() * odom_now;
+            if let Some(change) = map.place_visit(agreed, &current_from_middle, &current_from_body, input.t_us, gate) {
+                moved = true;
+                self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, true, &mut events);
             }
         }
+        let gate = self.closure_gate(&state, input);
+        let map = self.map.as_mut().expect("the map exists once odometry has started");
+        let current_from_body = state.odom_at_experience.inverse() * odom_now;
+        let change = map.update(centre, self.active_view, &current_from_body, input.t_us, gate);
+        if let (MapChange::Moved { to, .. }, Some(visit)) = (&change, &mut self.visit) {
+            if map.experiences()[*to].view == Some(visit.view_cell) {
+                visit.agreed = Some(*to);
+            }
+        }
+        moved |= matches!(change, MapChange::Moved { .. });
+        self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, false, &mut events);
         let reanchor_m = self.params.relocalisation.reanchor_sigma_m;
         if reanchor_m <= 0.0 || state.unverified_m < reanchor_m {
             self.reanchor.recognitions.clear();
@@ -555,6 +603,65 @@ impl Hippo3d {
         output.dropped_views = dropped_views;
         self.odometry = Some(state);
         Ok(output)
+    }
+
+    /// What the map needs to know of the estimate now ([`ClosureGate`]).
+    fn closure_gate(&self, state: &OdometryState, input: &OdometryInput) -> ClosureGate {
+        let u = &self.params.uncertainty;
+        ClosureGate {
+            path_m: state.path_m,
+            sigma_m: self.position_sigma(state),
+            yaw_sigma_rad: self.yaw_sigma(state, input.t_us),
+            depth_measured: input.depth_m.is_some(),
+            base_m: u.base_m,
+            sigmas: u.max_closure_sigmas,
+            unmeasured_m: state.unmeasured_since_experience_m,
+            chain_start_us: state.sigma_since_us,
+        }
+    }
+
+    /// Follows a change of the map in the odometry state (`odom_now`: the odometry pose now): a new experience,
+    /// or a move to an existing one, where the body is `body_in_to`. A move that placed the body by a recognition
+    /// (`placed`) starts the estimate's σ again from the fused σ; a move of the pose cells' choice keeps it.
+    #[allow(clippy::too_many_arguments)]
+    fn apply_map_change(
+        &mut self,
+        change: MapChange,
+        state: &mut OdometryState,
+        odom_now: Isometry3<f64>,
+        published_before: Isometry3<f64>,
+        t_us: u64,
+        placed: bool,
+        events: &mut Vec<MapEvent>,
+    ) {
+        let map = self.map.as_ref().expect("the map exists once odometry has started");
+        match change {
+            MapChange::None => {}
+            MapChange::Created { id, link } => {
+                state.odom_at_experience = odom_now;
+                state.unmeasured_since_experience_m = 0.0;
+                events.push(MapEvent::NewExperience { id, view: self.active_view });
+                events.push(MapEvent::NewLink { from: map.links()[link].from, to: id });
+            }
+            MapChange::Moved { from, to, new_link, body_in_to, sigma_m } => {
+                state.odom_at_experience = odom_now * body_in_to.inverse();
+                state.unmeasured_since_experience_m = 0.0;
+                if placed {
+                    state.sigma_growth_m = (sigma_m - self.params.uncertainty.base_m).max(0.0);
+                    state.sigma_since_us = t_us;
+                }
+                if new_link.is_some() {
+                    events.push(MapEvent::NewLink { from, to });
+                    let after = map.experiences()[to].map_from_experience * body_in_to;
+                    events.push(MapEvent::LoopClosure {
+                        from,
+                        to,
+                        jump_m: (after.translation.vector - published_before.translation.vector).norm(),
+                    });
+                    state.closure_t_us = t_us;
+                }
+            }
+        }
     }
 
     /// After motion odometry did not measure (at least `reanchor_sigma_m` of σ from bridged or lost motion): gathers the recognitions of mapped places as the start of a dive does
@@ -580,7 +687,7 @@ impl Hippo3d {
             }
         }
         self.reanchor.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
-        let Some(mut fix) = added.then(|| best_fix(&self.reanchor.recognitions, &r)).flatten() else { return };
+        let Some(mut fix) = added.then(|| best_fix(map, &self.reanchor.recognitions, &r)).flatten() else { return };
         if let (Some(datum), Some(depth)) = (self.depth_datum_m, input.depth_m) {
             fix.offset.z = depth - datum - state.position.z;
         }
@@ -754,7 +861,7 @@ impl Hippo3d {
             }
         }
         search.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
-        let fix = if added { best_fix(&search.recognitions, &r) } else { None };
+        let fix = if added { best_fix(map, &search.recognitions, &r) } else { None };
         let mut events = Vec::new();
         if let Some(mut fix) = fix {
             // Depth is absolute: the map's z is the depth below its datum, whatever the views say.
@@ -893,6 +1000,19 @@ impl Hippo3d {
         if self.active_view.is_some_and(|v| v >= n_views) || self.view_streak.is_some_and(|(v, _)| v >= n_views) {
             return inconsistent("the current view cell does not exist");
         }
+        if let Some(visit) = &self.visit {
+            let poses_finite = [&visit.first, &visit.last]
+                .into_iter()
+                .chain(visit.interrupted.as_ref().map(|i| &i.2))
+                .all(|p| p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite()));
+            if visit.view_cell >= n_views
+                || visit.interrupted.is_some_and(|(v, ..)| v >= n_views)
+                || visit.agreed.is_some_and(|e| e >= n_experiences)
+                || !poses_finite
+            {
+                return inconsistent("the visit of the current view does not fit the map");
+            }
+        }
         let p = &self.pending_views;
         if p.len() > self.params.view_cells.max_pending_views
             || !p.iter().all(|v| v.score.is_finite() && (0.0..=1.0).contains(&v.score))
@@ -922,7 +1042,7 @@ struct Fix {
 /// proposes, the older recognitions whose nearest offset lies within the tolerance (which grows with the path
 /// between them) agree with it. The proposal with the most agreeing recognitions wins, then the smallest spread; it
 /// is a fix when it has `fix_recognitions` of them, from at least `fix_distinct_views` view cells.
-fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParams) -> Option<Fix> {
+fn best_fix(map: &ExperienceMap, recognitions: &[Recognition], r: &crate::params::RelocalisationParams) -> Option<Fix> {
     let (newest, older) = recognitions.split_last()?;
     let mut best: Option<Fix> = None;
     for &(experience, proposed) in &newest.offsets {
@@ -945,7 +1065,7 @@ fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParam
         if agreeing.len() < r.fix_recognitions || views.len() < r.fix_distinct_views {
             continue;
         }
-        let offset = centred_offset(recognitions, proposed, newest.path_m, r)
+        let offset = centred_offset(map, recognitions, proposed, newest.path_m, r)
             .unwrap_or_else(|| agreeing.iter().sum::<Vector3<f64>>() / agreeing.len() as f64);
         let spread_m =
             (agreeing.iter().map(|o| (o - offset).norm_squared()).sum::<f64>() / agreeing.len() as f64).sqrt();
@@ -962,9 +1082,11 @@ fn best_fix(recognitions: &[Recognition], r: &crate::params::RelocalisationParam
 
 /// The offset that places the agreeing recognitions on the map without the bias of a single view: a view is
 /// recognised from some way before the place where it was learned to some way after it, so for each view cell the
-/// centre of the mapped experiences that agree with `proposed` is matched with the centre of the odometry positions
-/// where that view was recognised, and the cells' offsets are averaged. `None` when no recognition agrees.
+/// places where it was learned (the runs' first experiences, [`ExperienceMap::run_start`], of the mapped
+/// experiences that agree with `proposed`) are matched with the centre of the odometry positions where that view
+/// was recognised, and the cells' offsets are averaged. `None` when no recognition agrees.
 fn centred_offset(
+    map: &ExperienceMap,
     recognitions: &[Recognition],
     proposed: Vector3<f64>,
     newest_path_m: f64,
@@ -987,10 +1109,11 @@ fn centred_offset(
             continue;
         }
         let cell = cells.entry(x.view_cell).or_default();
-        for &&(e, o) in &agreeing {
-            if !cell.experiences.contains(&e) {
-                cell.experiences.push(e);
-                cell.experience_sum += o + x.at; // the experience's map position
+        for &&(e, _) in &agreeing {
+            let start = map.run_start(e);
+            if !cell.experiences.contains(&start) {
+                cell.experiences.push(start);
+                cell.experience_sum += map.experiences()[start].map_from_experience.translation.vector;
             }
         }
         cell.recognised_sum += x.at;
@@ -1004,4 +1127,36 @@ fn centred_offset(
         .map(|c| c.experience_sum / c.experiences.len() as f64 - c.recognised_sum / c.recognitions as f64)
         .sum();
     Some(sum / cells.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x_m: f64) -> Isometry3<f64> {
+        level_pose(Vector3::new(x_m, 0.0, 0.0), 0.0)
+    }
+
+    /// A visit runs from a view's first observation to its last; one observation of another view (a wrong match)
+    /// does not end it, a second one does, and the next visit starts where the other view was first seen.
+    #[test]
+    fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
+        let mut visit = None;
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0)), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0)), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5)), None, "one wrong view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0)), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5)), None);
+        let ended = ViewVisit::observe(&mut visit, 4, false, at(3.0)).expect("a second observation of another view");
+        assert_eq!((ended.view_cell, ended.learned), (3, false));
+        assert_eq!(ended.middle().translation.vector.x, 1.0, "from 0 m to its last observation at 2 m");
+        let next = visit.as_ref().expect("the next visit");
+        assert_eq!((next.view_cell, next.learned), (4, true), "it starts where view 4 was first seen, new then");
+        assert_eq!((next.first.translation.vector.x, next.last.translation.vector.x), (2.5, 3.0));
+        // Two different other views in a row also end it; the next visit is the latest view's.
+        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5)), None);
+        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0)).expect("ended");
+        assert_eq!(ended.view_cell, 4);
+        assert_eq!(visit.map(|v| v.view_cell), Some(9));
+    }
 }

@@ -177,11 +177,10 @@ pub struct ExperienceMapParams {
     /// The current view is forgotten when no view has been observed for this long (a camera that stopped), so
     /// that new experiences are not tied to a stale view, seconds.
     pub view_max_age_s: f64,
-    /// One-sigma distance from the recognised experience at which the body is when its view is recognised (a
-    /// place is recognised over about this much of the path around where its view was learned): a move to a
-    /// recognised experience fuses the estimate with "at one of the view's experiences", each by this and the
-    /// estimate's σ relative to it, weighted by how likely the estimate makes each
-    /// ([`crate::experience_map::ExperienceMap::update`]), metres.
+    /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
+    /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
+    /// that place by this and the estimate's σ relative to it
+    /// ([`crate::experience_map::ExperienceMap::place_visit`]), metres.
     pub closure_view_sigma_m: f64,
     /// The same for the heading, radians.
     pub closure_view_sigma_yaw_rad: f64,

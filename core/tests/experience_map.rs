@@ -133,17 +133,25 @@ fn quaternion_yaw_averaging_is_sign_flip_invariant() {
     assert_eq!(circular_mean(&[0.0, std::f64::consts::PI]), None);
 }
 
-/// A view recognised along 5 m of path (six experiences of one view cell, 1 m apart on x, made at 10–15 s with a
-/// σ 0.1 m below the estimate's), and an estimate at x = 5.8 m, σ `sigma_m`, that has just moved to the last of
-/// them. With `same_path`, the estimate's σ last started again before they were made (at 1 s): they were placed by
-/// its own dead reckoning, moments ago; otherwise after (at 20 s): they are independent of it. Returns where the
-/// body is put (x, metres) and its σ.
-fn recognise_along_a_stretch(sigma_m: f64, same_path: bool) -> (f64, f64) {
+/// A view's template learned at x = 0 m and kept as the newest template for 5 m (six experiences of view cell 0,
+/// 1 m apart on x, made at 10–15 s with a σ 0.1 m below the estimate's), and, 20 m on, a look-alike place where the
+/// same view was recognised (two experiences at x = 20 and 21 m, made at 30–31 s). The estimate, σ `sigma_m`, is
+/// elsewhere (its own view cell); with `same_path`, its σ last started again before the experiences were made (at
+/// 1 s: they were placed by its own dead reckoning), otherwise after (at 40 s: they are independent of it).
+struct Stretch {
+    map: ExperienceMap,
+    /// The experiences at x = 0…5 m, then the look-alike's.
+    run: Vec<usize>,
+    look_alike: Vec<usize>,
+    gate: hippo3d_core::experience_map::ClosureGate,
+}
+
+fn stretch(sigma_m: f64, same_path: bool) -> Stretch {
     use hippo3d_core::experience_map::{ClosureGate, MapChange};
     let cell = |x_m: f64| CellCoord { x: 2.0 * x_m, ..CELL };
     let mut map = ExperienceMap::new(
         &params(),
-        [41, 41, 11, 36],
+        [81, 41, 11, 36],
         [0.5, 0.25, 10f64.to_radians()],
         level_pose(Vector3::new(-1.0, 0.0, 0.0), 0.0),
         cell(-1.0),
@@ -158,58 +166,121 @@ fn recognise_along_a_stretch(sigma_m: f64, same_path: bool) -> (f64, f64) {
         base_m: 0.2,
         sigmas: 4.0,
         unmeasured_m: 0.0,
-        chain_start_us: if same_path { 1_000_000 } else { 20_000_000 },
+        chain_start_us: if same_path { 1_000_000 } else { 40_000_000 },
     };
     // An update that changes nothing sets the σ that experiences are made with.
     assert_eq!(
         map.update(cell(-1.0), None, &Isometry3::identity(), 0, gate((sigma_m - 0.1).max(0.0))),
         MapChange::None
     );
+    let mut run = Vec::new();
     let mut current = 0;
     for k in 0..6 {
         let t_us = (10 + k) * 1_000_000;
-        let (id, _) = map.extend(current, Isometry3::translation(1.0, 0.0, 0.0), cell(k as f64), Some(0), t_us, 0.0);
+        let from_to = Isometry3::translation(1.0, 0.0, 0.0);
+        let (id, _) = map.extend(current, from_to, cell(k as f64), Some(0), t_us, 0.0);
+        run.push(id);
         current = id;
     }
-    // The estimate reached x = 5.8 m by another branch (its own view), with nothing measured of the loop between.
-    let (elsewhere, _) = map.extend(0, Isometry3::translation(6.8, 0.0, 0.0), cell(14.0), Some(1), 0, 0.0);
+    let (between, _) = map.extend(current, Isometry3::translation(7.5, 0.0, 0.0), cell(12.5), Some(1), 20, 0.0);
+    let mut look_alike = Vec::new();
+    current = between;
+    for k in 0..2 {
+        let t_us = (30 + k) * 1_000_000;
+        let from_to = Isometry3::translation(if k == 0 { 7.5 } else { 1.0 }, 0.0, 0.0);
+        let (id, _) = map.extend(current, from_to, cell(20.0 + k as f64), Some(0), t_us, 0.0);
+        look_alike.push(id);
+        current = id;
+    }
+    // The estimate is on another branch (its own view), with nothing measured of the loop between.
+    let (elsewhere, _) = map.extend(0, Isometry3::translation(4.0, 3.0, 0.0), cell(3.0), Some(2), 0, 0.0);
     map.set_current(elsewhere);
-    let gate = gate(sigma_m);
-    match map.update(cell(5.0), Some(0), &Isometry3::identity(), 0, gate) {
+    Stretch { map, run, look_alike, gate: gate(sigma_m) }
+}
+
+/// Ends a visit whose middle the estimate puts at (`middle_x`, 3 m) and the body 0.5 m further on x, after the
+/// pose cells chose experience `chosen`; returns the experience the body is placed at, its x (metres) and its σ.
+fn place(s: &mut Stretch, chosen: usize, middle_x: f64) -> Option<(usize, f64, f64)> {
+    use hippo3d_core::experience_map::MapChange;
+    let current = s.map.current_experience().map_from_experience;
+    let middle = current.inverse() * level_pose(Vector3::new(middle_x, 3.0, 0.0), 0.0);
+    let body = current.inverse() * level_pose(Vector3::new(middle_x + 0.5, 3.0, 0.0), 0.0);
+    match s.map.place_visit(chosen, &middle, &body, 50_000_000, s.gate)? {
         MapChange::Moved { to, body_in_to, sigma_m, .. } => {
-            assert_eq!(to, current, "the pose cells chose the last experience of the view");
-            let at = map.experiences()[to].map_from_experience * body_in_to;
-            (at.translation.vector.x, sigma_m)
+            let at = s.map.experiences()[to].map_from_experience * body_in_to;
+            Some((to, at.translation.vector.x, sigma_m))
         }
-        other => panic!("expected a move to the recognised view, got {other:?}"),
+        other => panic!("expected a move to the visited view, got {other:?}"),
     }
 }
 
-/// A certain estimate is the fusion with the experience next to it (the others are unlikely); an estimate made
-/// uncertain by lost motion is not pulled onto whichever experience of a long-recognised view lies next to its
-/// error, but to where the view's experiences put it, with the σ that leaves.
+/// A template is recognised around where it was learned, not anywhere along the stretch it stayed the newest
+/// over: whichever experience of the stretch the pose cells chose, the visit's middle is matched with the
+/// experience made where it was learned. A certain estimate is hardly moved; one made uncertain by lost motion
+/// is moved by the middle's offset from that place, and the body with it, to a σ near the view's.
 #[test]
-fn a_view_seen_along_a_stretch_places_an_uncertain_estimate_among_its_experiences() {
-    let (x, sigma) = recognise_along_a_stretch(0.2, false);
-    let nearest_fusion = 5.0 + 0.8 / (1.0 + 0.2f64.powi(2));
-    assert!(
-        (x - nearest_fusion).abs() < 0.02,
-        "certain: x {x:.3} m, the fusion with the nearest {nearest_fusion:.3} m"
-    );
+fn a_visit_is_placed_where_its_view_was_learned_whichever_experience_the_pose_cells_chose() {
+    let mut certain = stretch(0.2, false);
+    let chosen = certain.run[4];
+    let (to, x, sigma) = place(&mut certain, chosen, 1.0).expect("a plausible visit is placed");
+    assert_eq!(to, certain.run[0], "placed at the experience made where the view was learned");
+    let w = 1.0 / (1.0 + 0.2f64.powi(2));
+    assert!((x - (1.5 - (1.0 - w))).abs() < 1e-6, "certain: body x {x:.3} m");
     assert!(sigma < 0.2, "certain: σ {sigma:.3} m");
 
-    let (x, sigma) = recognise_along_a_stretch(5.0, false);
-    assert!(x > 2.0 && x < 4.0, "uncertain: x {x:.2} m should be among the view's experiences (0–5 m), not at 5 m");
-    assert!(sigma > 1.4 && sigma < 2.5, "uncertain: σ {sigma:.2} m should be about the stretch's spread (1.7 m)");
+    let mut uncertain = stretch(3.0, false);
+    let chosen = uncertain.run[5];
+    let (to, x, sigma) = place(&mut uncertain, chosen, 2.0).expect("a plausible visit is placed");
+    assert_eq!(to, uncertain.run[0]);
+    let w = 1.0 / (1.0 + 3.0f64.powi(2));
+    assert!((x - (2.5 - 2.0 * (1.0 - w))).abs() < 1e-6, "uncertain: body x {x:.3} m, not pulled onto x = 5 m");
+    assert!(sigma > 0.8 && sigma < 1.0, "uncertain: σ {sigma:.2} m, the view's (1 m) fused with 3 m");
 }
 
-/// Experiences made moments ago by the estimate's own dead reckoning share its error: recognising their view
-/// says almost nothing new, so the estimate is neither pulled back along the path to them nor made certain.
+/// Experiences made moments ago by the estimate's own dead reckoning share its error: a visit of their view says
+/// almost nothing new, so the estimate is neither pulled back along the path nor made certain.
 #[test]
-fn a_view_just_passed_on_the_same_path_does_not_pull_the_estimate_back() {
-    let (x, sigma) = recognise_along_a_stretch(5.0, true);
-    assert!(x > 5.5, "x {x:.2} m: pulled back toward experiences its own odometry placed");
-    assert!(sigma > 4.5, "σ {sigma:.2} m: the recognition made the estimate certain of what it already knew");
+fn a_visit_to_a_view_learned_moments_ago_on_the_same_path_does_not_pull_the_estimate_back() {
+    let mut s = stretch(5.0, true);
+    let chosen = s.run[3];
+    let (_, x, sigma) = place(&mut s, chosen, 4.0).expect("a plausible visit is placed");
+    assert!(x > 4.4, "x {x:.2} m: pulled back toward the place its own odometry placed");
+    assert!(sigma > 4.5, "σ {sigma:.2} m: the visit made the estimate certain of what it already knew");
+}
+
+/// A view recognised at a look-alike place too has a run of experiences there: the pose cells' choice says which
+/// place the visit was, and a visit farther from it than the gate allows is not placed at all.
+#[test]
+fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_not_at_all() {
+    let mut s = stretch(1.0, false);
+    let chosen = s.look_alike[1];
+    let (to, x, _) = place(&mut s, chosen, 20.5).expect("a plausible visit is placed");
+    assert_eq!(to, s.look_alike[0], "placed at the look-alike place the pose cells chose, not where it was learned");
+    assert!((x - 20.5).abs() < 0.5, "x {x:.2} m");
+
+    let mut s = stretch(0.5, false);
+    let chosen = s.look_alike[0];
+    assert_eq!(place(&mut s, chosen, 2.0), None, "18 m from the chosen place with σ 0.5 m");
+}
+
+/// A move to an experience of the pose cells' choice changes the map's current experience, not the estimate: the
+/// recognition's measurement is the visit's ([`ExperienceMap::place_visit`]).
+#[test]
+fn a_move_of_the_pose_cells_choice_keeps_the_estimate() {
+    use hippo3d_core::experience_map::MapChange;
+    let mut s = stretch(3.0, false);
+    let current = s.map.current_experience().map_from_experience;
+    let body = current.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
+    let cell = CellCoord { x: 2.0 * 3.0, ..CELL };
+    match s.map.update(cell, Some(0), &body, 50_000_000, s.gate) {
+        MapChange::Moved { to, body_in_to, sigma_m, .. } => {
+            assert_eq!(to, s.run[3], "the pose cells' choice");
+            let at = s.map.experiences()[to].map_from_experience * body_in_to;
+            assert!((at.translation.vector - Vector3::new(2.6, 0.1, 0.0)).norm() < 1e-9, "the estimate moved");
+            assert_eq!(sigma_m, 3.0);
+        }
+        other => panic!("expected a move, got {other:?}"),
+    }
 }
 
 /// Whether a view recognised with the pose cells at `offset` (horizontal m, depth m, yaw rad) from where its

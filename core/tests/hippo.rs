@@ -83,6 +83,11 @@ fn a_corrupt_state_is_an_error() {
     run(&mut slam, &inputs(1)[..20]);
     let saved = slam.save_state().unwrap().replace("\"n_x\":21", "\"n_x\":0");
     assert!(Hippo3d::load_state(&saved).is_err(), "invalid parameters inside a state are refused");
+    let saved = slam.save_state().unwrap();
+    let at = saved.find("\"agreed\":").expect("a view is being visited") + "\"agreed\":".len();
+    let end = at + saved[at..].find([',', '}']).unwrap();
+    let saved = format!("{}999999{}", &saved[..at], &saved[end..]);
+    assert!(Hippo3d::load_state(&saved).is_err(), "a visit of an experience beyond the map is refused");
 }
 
 #[test]

@@ -14,13 +14,25 @@ struct Sample {
     truth: Vector3<f64>,
 }
 
-/// `laps` laps starting at angle `start_rad` on the circle, at `t0_us`; views name the 1.5 m square of the site
-/// the vehicle is over (`wrong` of them another template), or always `stuck_template` when given.
-fn dive(seed: u64, start_rad: f64, laps: f64, t0_us: u64, stuck_template: Option<u64>) -> Vec<Sample> {
+/// `laps` laps starting at angle `start_rad` on the circle, at `t0_us`; views name the place of the circle the
+/// vehicle is at (one of 25, 1.5 m apart along it; 5 % of them another template), or always `stuck_template` when
+/// given. As the real front end does (`bench place-recognition`: right matches lie around where their template was
+/// learned, a mean of under 0.1 m along the stretch it was kept over): the first time round on a site that
+/// `mapped_before` says is new, a place's template is learned where the vehicle reaches it and kept until the next
+/// one's; after that, each place is recognised from half the spacing before to half after where it was learned.
+fn dive(
+    seed: u64,
+    start_rad: f64,
+    laps: f64,
+    t0_us: u64,
+    stuck_template: Option<u64>,
+    mapped_before: bool,
+) -> Vec<Sample> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (radius, speed, dt) = (6.0, 0.4, 0.1);
     let rate = speed / radius;
     let steps = (laps * std::f64::consts::TAU / rate / dt) as usize;
+    let places = 25;
     (0..steps)
         .map(|i| {
             let t_us = t0_us + i as u64 * 100_000;
@@ -35,7 +47,9 @@ fn dive(seed: u64, start_rad: f64, laps: f64, t0_us: u64, stuck_template: Option
                 lost_s: 0.0,
             };
             let view = (i % 2 == 0).then(|| {
-                let place = ((truth.x / 1.5).floor() as i64 * 1000 + (truth.y / 1.5).floor() as i64) as u64;
+                let spacings = angle.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * places as f64;
+                let first_time = !mapped_before && angle - start_rad < std::f64::consts::TAU;
+                let place = if first_time { spacings.floor() } else { spacings.round() } as u64 % places;
                 let template = stuck_template.unwrap_or(if rng.gen_bool(0.05) { 500_000 + i as u64 } else { place });
                 ViewInput { t_us, template, score: 1.0 }
             });
@@ -59,7 +73,7 @@ fn run(slam: &mut Hippo3d, samples: &[Sample]) -> Vec<StepOutput> {
 /// Dive 1 (two laps from the site's origin), saved and loaded as a new dive would load it.
 fn mapped_site() -> Hippo3d {
     let mut slam = Hippo3d::new(Params::default()).unwrap();
-    let outputs = run(&mut slam, &dive(1, 0.0, 2.0, 1_000_000_000, None));
+    let outputs = run(&mut slam, &dive(1, 0.0, 2.0, 1_000_000_000, None, false));
     let closures = outputs.iter().flat_map(|o| &o.events).filter(|e| matches!(e, MapEvent::LoopClosure { .. }));
     assert!(closures.count() > 0, "dive 1 closes its loop");
     let mut slam = Hippo3d::load_state(&slam.save_state().unwrap()).unwrap();
@@ -73,7 +87,7 @@ fn a_dive_starting_elsewhere_on_the_site_is_found_on_the_map_and_stays_on_it() {
     assert!(slam.seeking_fix());
     let experiences_before = slam.experience_map().unwrap().experiences().len();
     // Dive 2 starts a quarter of the circle away, an hour later.
-    let samples = dive(2, std::f64::consts::FRAC_PI_2, 1.5, 4_600_000_000, None);
+    let samples = dive(2, std::f64::consts::FRAC_PI_2, 1.5, 4_600_000_000, None, true);
     let outputs = run(&mut slam, &samples);
     let found = outputs
         .iter()
@@ -103,15 +117,15 @@ fn a_dive_starting_elsewhere_on_the_site_is_found_on_the_map_and_stays_on_it() {
 fn one_look_alike_place_seen_again_and_again_is_not_a_fix() {
     let mut slam = mapped_site();
     // Every view names one mapped template, wherever the vehicle is.
-    let mapped = 0u64; // the 1.5 m square at the site's origin, seen on dive 1
-    let outputs = run(&mut slam, &dive(3, std::f64::consts::PI, 1.0, 4_600_000_000, Some(mapped)));
+    let mapped = 0u64; // the place at the site's origin, seen on dive 1
+    let outputs = run(&mut slam, &dive(3, std::f64::consts::PI, 1.0, 4_600_000_000, Some(mapped), true));
     assert!(outputs.iter().all(|o| !o.on_map && o.events.is_empty()));
     assert!(slam.seeking_fix());
 }
 
 #[test]
 fn a_saved_search_continues_bit_identically() {
-    let samples = dive(4, std::f64::consts::FRAC_PI_2, 1.0, 4_600_000_000, None);
+    let samples = dive(4, std::f64::consts::FRAC_PI_2, 1.0, 4_600_000_000, None, true);
     let (first, second) = samples.split_at(8);
     let mut slam = mapped_site();
     run(&mut slam, first);
@@ -125,22 +139,22 @@ fn without_a_map_a_new_dive_starts_one() {
     let mut slam = Hippo3d::new(Params::default()).unwrap();
     slam.begin_dive();
     assert!(!slam.seeking_fix());
-    let outputs = run(&mut slam, &dive(5, 0.0, 0.2, 1_000_000_000, None));
+    let outputs = run(&mut slam, &dive(5, 0.0, 0.2, 1_000_000_000, None, false));
     assert!(outputs.iter().all(|o| o.on_map));
 }
 
 /// A loss of bottom lock whose motion is lost (8 s at 0.4 m/s, as a real DVL driver loses it): 3.2 m of motion are
-/// never measured. The views of the mapped places seen meanwhile already pull the estimate part of the way (each
-/// recognition is fused with the estimate by its σ, which the lost motion has grown), and once they agree on where
-/// the vehicle is they re-anchor it there: within a couple of metres of travel, more than half of the lost motion
-/// is recovered, without waiting for the view injections to drag the pose-cell packet 6 cells back.
+/// never measured. Once the recognitions of mapped places agree on where the vehicle is they re-anchor it there,
+/// without waiting for the view injections to drag the pose-cell packet 6 cells back; the visits of mapped places
+/// then keep it there (each placed by the estimate's σ, which the lost motion has grown). Within a couple of metres
+/// of travel, more than three quarters of the lost motion is recovered.
 #[test]
 fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
     let run_with = |reanchor_sigma_m: f64| {
         let mut params = Params::default();
         params.relocalisation.reanchor_sigma_m = reanchor_sigma_m;
         let mut slam = Hippo3d::new(params).unwrap();
-        let mut samples = dive(7, 0.0, 3.0, 1_000_000_000, None);
+        let mut samples = dive(7, 0.0, 3.0, 1_000_000_000, None, false);
         let lap_steps = samples.len() / 3;
         let loss = lap_steps + lap_steps / 4..lap_steps + lap_steps / 4 + 80;
         for s in &mut samples[loss.clone()] {
@@ -161,5 +175,8 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
     assert!(just_after_without > 1.5, "the loss puts the estimate {just_after_without:.2} m off");
     let lost_m = 8.0 * 0.4;
     assert!(later < 0.25 * lost_m, "2 m of travel later the estimate is still {later:.2} m off");
-    assert!(later < later_without - 0.5, "re-anchoring helps: {later:.2} m against {later_without:.2} m");
+    assert!(
+        just_after < just_after_without - 1.0,
+        "re-anchoring helps: {just_after:.2} m against {just_after_without:.2} m just after the loss"
+    );
 }

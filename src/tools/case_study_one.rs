@@ -6,12 +6,17 @@
 //! vertical transit to the lower depth, the same rectangle flown the other way round, and a transit back up; the
 //! vehicle turns at a limited rate and changes depth at a limited speed. Odometry at `odometry_rate_hz`: forward,
 //! lateral and vertical body speeds with Gaussian noise (the paper's noise), and the heading integrated from a
-//! yaw-rate gyro with optional noise and a constant bias (the `gyro-bias` variant). Places are the cells of a grid
-//! of `place_size_xy_m` × `place_size_xy_m` × `place_size_z_m` crossed with the heading in eight sectors; the
-//! template of a place is its id. Each view observation is the true place's template, replaced with probability R
+//! yaw-rate gyro with optional noise and a constant bias (the `gyro-bias` variant). Places are learned as a real
+//! front end learns templates: a view farther than `place_size_xy_m` horizontally or `place_size_z_m` vertically
+//! (an ellipsoid) from every place learned in its heading sector (one of eight) learns a new place where it is;
+//! otherwise it shows the nearest one. So the first time along a path a place is kept from where it was learned to
+//! where the next one is, and later it is recognised around where it was learned, from before it to after it, as
+//! `bench place-recognition` measures the SIFT front end doing. The template of a place is its index. Each view
+//! observation is the true place's template, replaced with probability R
 //! by a wrong one: by default a *stored* place's (a template seen before, as a real front end fails: it returns
 //! another place it knows), drawn per view or kept for a whole visit of a place; or, as a variant, an id drawn
-//! uniformly from every place of the grid around the survey (which almost never hits a stored template).
+//! uniformly from as many ids as a grid of such places around the survey holds (which almost never hits a stored
+//! template).
 //!
 //! The odometry noise and the views draw from separate random streams, and each view draws the same numbers
 //! whatever R is, so runs at different R of one seed share their odometry and their wrong views are nested.
@@ -62,11 +67,11 @@ pub struct Scenario {
     pub yaw_rate_noise_radps: f64,
     /// Constant yaw-rate bias, radians per second.
     pub yaw_rate_bias_radps: f64,
-    /// Horizontal size of a place, metres.
+    /// How far from every learned place (of its heading sector) a view learns a new one, horizontally, metres.
     pub place_size_xy_m: f64,
-    /// Vertical size of a place, metres.
+    /// The same vertically, metres.
     pub place_size_z_m: f64,
-    /// Margin of the place grid around the survey from which uniform wrong templates are drawn, metres.
+    /// Margin around the survey of the grid of places whose ids uniform wrong templates are drawn from, metres.
     pub place_margin_m: f64,
     /// Where a wrong template comes from.
     pub wrong_templates: WrongTemplates,
@@ -242,54 +247,32 @@ pub fn truth_path(s: &Scenario) -> Vec<TruthSample> {
     out
 }
 
-/// The place (and so the template id) of a true pose.
-fn place_of(s: &Scenario, position: &Vector3<f64>, yaw: f64, grid: &PlaceGrid) -> u64 {
-    let ix = ((position.x - grid.origin.x) / s.place_size_xy_m).floor().clamp(0.0, grid.n[0] as f64 - 1.0) as u64;
-    let iy = ((position.y - grid.origin.y) / s.place_size_xy_m).floor().clamp(0.0, grid.n[1] as f64 - 1.0) as u64;
-    let iz = ((position.z - grid.origin.z) / s.place_size_z_m).floor().clamp(0.0, grid.n[2] as f64 - 1.0) as u64;
-    let sector = (yaw / HEADING_SECTOR_RAD).round().rem_euclid(HEADING_SECTORS as f64) as u64;
-    ((sector * grid.n[2] + iz) * grid.n[1] + iy) * grid.n[0] + ix
-}
-
 /// Heading sectors of a place: a forward camera sees a place differently from another heading.
 const HEADING_SECTORS: u64 = 8;
 const HEADING_SECTOR_RAD: f64 = std::f64::consts::TAU / HEADING_SECTORS as f64;
 
-struct PlaceGrid {
-    origin: Vector3<f64>,
-    n: [u64; 3],
-}
-
-impl PlaceGrid {
-    fn new(s: &Scenario) -> Self {
-        let m = s.place_margin_m;
-        let origin = Vector3::new(-m, -m, s.upper_depth_m.min(s.lower_depth_m) - m);
-        let extent = Vector3::new(
-            s.survey_length_m + 2.0 * m,
-            s.survey_width_m + 2.0 * m,
-            (s.upper_depth_m - s.lower_depth_m).abs() + 2.0 * m,
-        );
-        let n = [
-            (extent.x / s.place_size_xy_m).ceil() as u64,
-            (extent.y / s.place_size_xy_m).ceil() as u64,
-            (extent.z / s.place_size_z_m).ceil() as u64,
-        ];
-        Self { origin, n }
-    }
-
-    fn places(&self) -> u64 {
-        self.n.iter().product::<u64>() * HEADING_SECTORS
-    }
+/// How many places of the place sizes a grid around the survey (with `place_margin_m`) holds, in every heading
+/// sector: the range of uniform wrong ids.
+fn grid_places(s: &Scenario) -> u64 {
+    let m = s.place_margin_m;
+    let cells = |extent_m: f64, size_m: f64| (extent_m / size_m).ceil() as u64;
+    cells(s.survey_length_m + 2.0 * m, s.place_size_xy_m)
+        * cells(s.survey_width_m + 2.0 * m, s.place_size_xy_m)
+        * cells((s.upper_depth_m - s.lower_depth_m).abs() + 2.0 * m, s.place_size_z_m)
+        * HEADING_SECTORS
 }
 
 /// The view stream of a run: which template each view observation shows. Its random numbers are its own, and
 /// every view draws the same ones whatever R is.
 struct Views<'a> {
     scenario: &'a Scenario,
-    grid: PlaceGrid,
+    /// See [`grid_places`].
+    grid_places: u64,
     rng: ChaCha8Rng,
     /// Templates seen so far (the stored places), in the order first seen.
     stored: Vec<u64>,
+    /// The places learned so far, by template: where each was learned (true position) and its heading sector.
+    learned: Vec<(Vector3<f64>, u64)>,
     /// The true place of the current visit, and its wrong template if the visit is a wrong one.
     visit: Option<(u64, Option<u64>)>,
 }
@@ -298,12 +281,38 @@ impl<'a> Views<'a> {
     fn new(scenario: &'a Scenario, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(VIEW_STREAM);
-        Self { scenario, grid: PlaceGrid::new(scenario), rng, stored: Vec::new(), visit: None }
+        Self { scenario, grid_places: grid_places(scenario), rng, stored: Vec::new(), learned: Vec::new(), visit: None }
+    }
+
+    /// The place (and so the template id) of a true pose: the nearest learned place of its heading sector, within
+    /// the place sizes (an ellipsoid), or a new place learned here.
+    fn place_of(&mut self, position: &Vector3<f64>, yaw: f64) -> u64 {
+        let s = self.scenario;
+        let sector = (yaw / HEADING_SECTOR_RAD).round().rem_euclid(HEADING_SECTORS as f64) as u64;
+        let apart = |p: &Vector3<f64>| {
+            let d = position - p;
+            (d.x * d.x + d.y * d.y) / (s.place_size_xy_m * s.place_size_xy_m)
+                + d.z * d.z / (s.place_size_z_m * s.place_size_z_m)
+        };
+        let nearest = self
+            .learned
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, sec))| *sec == sector)
+            .map(|(id, (p, _))| (id, apart(p)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match nearest {
+            Some((id, d2)) if d2 <= 1.0 => id as u64,
+            _ => {
+                self.learned.push((*position, sector));
+                (self.learned.len() - 1) as u64
+            }
+        }
     }
 
     /// The template of a view at the true pose, at wrong-template rate `r`.
     fn template(&mut self, sample: &TruthSample, r: f64) -> u64 {
-        let truth = place_of(self.scenario, &sample.position, sample.yaw, &self.grid);
+        let truth = self.place_of(&sample.position, sample.yaw);
         let (draw, pick): (f64, u64) = (self.rng.gen(), self.rng.gen());
         let wrong = match self.scenario.wrong_template_persistence {
             Persistence::Frame => (draw < r).then(|| self.wrong_template(truth, pick)).flatten(),
@@ -326,7 +335,7 @@ impl<'a> Views<'a> {
     /// A wrong template for a view of `truth`, from `pick`: none while no other place is stored.
     fn wrong_template(&self, truth: u64, pick: u64) -> Option<u64> {
         match self.scenario.wrong_templates {
-            WrongTemplates::Uniform => Some(pick % self.grid.places()),
+            WrongTemplates::Uniform => Some(pick % self.grid_places),
             WrongTemplates::Stored => {
                 let others = || self.stored.iter().copied().filter(move |&t| t != truth);
                 let n = others().count() as u64;
