@@ -348,6 +348,8 @@ impl<'a> Views<'a> {
 /// The random streams of a seed: the odometry noise and the views draw from separate ones.
 const ODOMETRY_STREAM: u64 = 1;
 const VIEW_STREAM: u64 = 2;
+/// A dead reckoning this close to the truth (RMS, metres) is exact: perfect odometry, up to rounding.
+const DR_EXACT_M: f64 = 1e-6;
 
 /// Runs one seed at wrong-template rate `r`.
 pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> {
@@ -422,7 +424,8 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
     let dr_ate = rmse(&trace.dead_reckoning);
     let map_ate = rmse(&trace.published);
     let final_map = (map_errors_sq.iter().sum::<f64>() / map_errors_sq.len().max(1) as f64).sqrt();
-    let ratio = |x: f64| if dr_ate > 0.0 { x / dr_ate } else { f64::NAN };
+    // With perfect odometry dead reckoning is exact (to rounding): there is no ratio, only the map's metres.
+    let ratio = |x: f64| if dr_ate > DR_EXACT_M { x / dr_ate } else { f64::NAN };
     let result = RunResult {
         seed,
         dr_ate_rmse_m: dr_ate,
@@ -461,6 +464,10 @@ pub struct Summary {
     pub mean_dr_ate_rmse_m: f64,
     /// Mean map ATE, metres.
     pub mean_map_ate_rmse_m: f64,
+    /// Largest map ATE, metres.
+    pub max_map_ate_rmse_m: f64,
+    /// Largest final map RMS error from the truth, metres.
+    pub max_final_map_rmse_m: f64,
     /// Mean loop closures per run.
     pub mean_loop_closures: f64,
     /// Mean steps per second.
@@ -485,6 +492,8 @@ pub fn summarise(runs: &[RunResult], variant: Variant, r: f64) -> Summary {
         max_final_map_ratio: max_final,
         mean_dr_ate_rmse_m: runs.iter().map(|r| r.dr_ate_rmse_m).sum::<f64>() / n,
         mean_map_ate_rmse_m: runs.iter().map(|r| r.map_ate_rmse_m).sum::<f64>() / n,
+        max_map_ate_rmse_m: runs.iter().map(|r| r.map_ate_rmse_m).fold(0.0, f64::max),
+        max_final_map_rmse_m: runs.iter().map(|r| r.final_map_rmse_m).fold(0.0, f64::max),
         mean_loop_closures: runs.iter().map(|r| r.loop_closures as f64).sum::<f64>() / n,
         mean_steps_per_s: runs.iter().map(|r| r.steps_per_s).sum::<f64>() / n,
         runs_map_better: runs.iter().filter(|r| r.ratio < 1.0).count(),
@@ -715,7 +724,8 @@ impl Summary {
     pub fn text(&self) -> String {
         format!(
             "{:<10} R = {:.2}: {} runs, online median ratio {:.3}, worst {:.3}; final map median ratio {:.3}, worst \
-             {:.3}; map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m, mean loop closures {:.1}, {:.0} steps/s",
+             {:.3}; map better on {}/{}, mean DR ATE {:.2} m, mean map ATE {:.2} m (worst {:.2} m), worst final map \
+             {:.2} m, mean loop closures {:.1}, {:.0} steps/s",
             self.variant,
             self.wrong_template_rate,
             self.runs,
@@ -727,6 +737,8 @@ impl Summary {
             self.runs,
             self.mean_dr_ate_rmse_m,
             self.mean_map_ate_rmse_m,
+            self.max_map_ate_rmse_m,
+            self.max_final_map_rmse_m,
             self.mean_loop_closures,
             self.mean_steps_per_s
         )
