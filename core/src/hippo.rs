@@ -249,8 +249,8 @@ struct ViewVisit {
     first: Isometry3<f64>,
     last: Isometry3<f64>,
     /// Another view cell observed once since the last observation of this one, where (odometry) and whether it
-    /// was new: one observation of another view (a wrong match, as a front end makes) does not end a visit; a
-    /// second one does, and the next visit starts from it.
+    /// was new. With `experience_map.visit_outlasts_views` = 1, one observation of another view (a wrong match, as
+    /// a front end makes) does not end a visit; a second one does, and the next visit starts from it.
     #[serde(default)]
     interrupted: Option<(usize, bool, Isometry3<f64>)>,
 }
@@ -258,14 +258,21 @@ struct ViewVisit {
 impl ViewVisit {
     /// Follows an observation of `cell` (`is_new`: just learned) at the odometry pose `at` in the visit under way;
     /// returns the visit that this observation ended, if any.
-    fn observe(visit: &mut Option<ViewVisit>, cell: usize, is_new: bool, at: Isometry3<f64>) -> Option<ViewVisit> {
+    /// `outlasts`: whether the visit outlasts one observation of another view (else that ends it).
+    fn observe(
+        visit: &mut Option<ViewVisit>,
+        cell: usize,
+        is_new: bool,
+        at: Isometry3<f64>,
+        outlasts: bool,
+    ) -> Option<ViewVisit> {
         match visit {
             Some(v) if v.view_cell == cell => {
                 v.last = at;
                 v.interrupted = None;
                 None
             }
-            Some(v) if v.interrupted.is_none() => {
+            Some(v) if outlasts && v.interrupted.is_none() => {
                 v.interrupted = Some((cell, is_new, at));
                 None
             }
@@ -538,8 +545,9 @@ impl Hippo3d {
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
-            ended_visit =
-                ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now).or(ended_visit);
+            let outlasts = self.params.experience_map.visit_outlasts_views > 0;
+            ended_visit = ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, outlasts)
+                .or(ended_visit);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
@@ -1142,21 +1150,34 @@ mod tests {
     #[test]
     fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
         let mut visit = None;
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0)), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0)), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5)), None, "one wrong view");
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0)), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5)), None);
-        let ended = ViewVisit::observe(&mut visit, 4, false, at(3.0)).expect("a second observation of another view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5), true), None, "one wrong view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5), true), None);
+        let ended =
+            ViewVisit::observe(&mut visit, 4, false, at(3.0), true).expect("a second observation of another view");
         assert_eq!((ended.view_cell, ended.learned), (3, false));
         assert_eq!(ended.middle().translation.vector.x, 1.0, "from 0 m to its last observation at 2 m");
         let next = visit.as_ref().expect("the next visit");
         assert_eq!((next.view_cell, next.learned), (4, true), "it starts where view 4 was first seen, new then");
         assert_eq!((next.first.translation.vector.x, next.last.translation.vector.x), (2.5, 3.0));
         // Two different other views in a row also end it; the next visit is the latest view's.
-        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5)), None);
-        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0)).expect("ended");
+        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5), true), None);
+        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0), true).expect("ended");
         assert_eq!(ended.view_cell, 4);
         assert_eq!(visit.map(|v| v.view_cell), Some(9));
+    }
+
+    /// With `visit_outlasts_views` = 0, any observation of another view ends a visit and starts the next.
+    #[test]
+    fn a_visit_that_outlasts_no_view_ends_at_the_first_other_one() {
+        let mut visit = None;
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), false), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), false), None);
+        let ended = ViewVisit::observe(&mut visit, 7, true, at(1.5), false).expect("another view ends it");
+        assert_eq!((ended.view_cell, ended.middle().translation.vector.x), (3, 0.5));
+        let next = visit.as_ref().expect("the next visit");
+        assert_eq!((next.view_cell, next.learned, next.first.translation.vector.x), (7, true, 1.5));
     }
 }

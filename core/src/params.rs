@@ -177,6 +177,12 @@ pub struct ExperienceMapParams {
     /// The current view is forgotten when no view has been observed for this long (a camera that stopped), so
     /// that new experiences are not tied to a stale view, seconds.
     pub view_max_age_s: f64,
+    /// A visit of a recognised view (placed at its end, see `closure_view_sigma_m`) outlasts this many
+    /// consecutive observations of other views (wrong matches inside it): 0 or 1; the next observation of another
+    /// view ends it, and the next visit starts at the first of them. 0 measured better on the development dives
+    /// (the pipeline's templates are about a metre apart, so another view is usually the next place, not a wrong
+    /// match).
+    pub visit_outlasts_views: usize,
     /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
     /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
     /// that place by this and the estimate's σ relative to it
@@ -217,6 +223,7 @@ impl Default for ExperienceMapParams {
             match_yaw_rad: 0.524,
             view_confirmations: 1,
             view_max_age_s: 10.0,
+            visit_outlasts_views: 0,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
             link_sigma_m: 0.5,
@@ -411,6 +418,8 @@ impl Params {
         positive("experience_map.link_sigma_m", e.link_sigma_m)?;
         let c = e.view_confirmations;
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
+        let v = e.visit_outlasts_views;
+        check("experience_map.visit_outlasts_views", v as f64, v <= 1, "must be 0 or 1")?;
         let s = e.max_sweeps_per_step;
         check("experience_map.max_sweeps_per_step", s as f64, s <= 10_000, "must be at most 10000")?;
         let f = e.full_sweeps_max_links;
