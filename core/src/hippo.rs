@@ -675,8 +675,9 @@ impl Hippo3d {
     /// After motion odometry did not measure (at least `reanchor_sigma_m` of σ from bridged or lost motion): gathers the recognitions of mapped places as the start of a dive does
     /// ([`Hippo3d::seek_fix`], offsets from the odometry frame, which the loss does not disturb), and when enough
     /// agree on a place that the loop-closure gate allows, re-anchors the estimate there: the pose cells reset at
-    /// the place, and the map closes the loop from the current experience. A fix within `fix_tolerance_m` of the
-    /// estimate confirms it; either way the search ends until odometry is lost again.
+    /// the place, and the map closes the loop from the current experience. A fix within the spread of its
+    /// recognitions (at least `uncertainty.base_m`) of the estimate confirms it; either way the search ends until
+    /// odometry is lost again.
     fn reanchor_after_loss(
         &mut self,
         state: &mut OdometryState,
@@ -707,13 +708,16 @@ impl Hippo3d {
         let jump_m = (found.translation.vector - before.translation.vector).norm();
         let allowed = map.closure_reach_m(&gate);
         let from = map.current();
-        let tolerance = r.fix_tolerance_m;
+        // The fix places the body no closer than its recognitions agree: a jump within their spread (at least the
+        // σ floor) confirms the estimate. A larger one is the correction the loss made necessary, however small
+        // against `fix_tolerance_m` (how far two of the offsets may disagree, not how far the estimate may be off).
+        let confirms_m = fix.spread_m.max(self.params.uncertainty.base_m);
         if gate.sigmas > 0.0 && jump_m > allowed {
             return;
         }
         self.reanchor.recognitions.clear();
         state.unverified_m = 0.0;
-        if fix.experience == from || jump_m <= tolerance {
+        if fix.experience == from || jump_m <= confirms_m {
             return; // The recognitions confirm the estimate.
         }
         let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
