@@ -708,16 +708,12 @@ impl Hippo3d {
         let jump_m = (found.translation.vector - before.translation.vector).norm();
         let allowed = map.closure_reach_m(&gate);
         let from = map.current();
-        // The fix places the body no closer than its recognitions agree: a jump within their spread (at least the
-        // σ floor) confirms the estimate. A larger one is the correction the loss made necessary, however small
-        // against `fix_tolerance_m` (how far two of the offsets may disagree, not how far the estimate may be off).
-        let confirms_m = fix.spread_m.max(self.params.uncertainty.base_m);
         if gate.sigmas > 0.0 && jump_m > allowed {
             return;
         }
         self.reanchor.recognitions.clear();
         state.unverified_m = 0.0;
-        if fix.experience == from || jump_m <= confirms_m {
+        if fix.experience == from || fix.confirms(jump_m, self.params.uncertainty.base_m) {
             return; // The recognitions confirm the estimate.
         }
         let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
@@ -1050,6 +1046,16 @@ struct Fix {
     spread_m: f64,
 }
 
+impl Fix {
+    /// Whether this fix, `jump_m` from the estimate, confirms it rather than corrects it: it places the body no
+    /// closer than its recognitions agree, so a jump within their spread (at least the σ floor `base_m`) confirms
+    /// the estimate. A larger one is a correction, however small against `fix_tolerance_m`, which is how far two of
+    /// the offsets may disagree, not how far the estimate may be off.
+    fn confirms(&self, jump_m: f64, base_m: f64) -> bool {
+        jump_m <= self.spread_m.max(base_m)
+    }
+}
+
 /// The fix the newest recognition makes with the older ones, if enough agree: for each experience the newest one
 /// proposes, the older recognitions whose nearest offset lies within the tolerance (which grows with the path
 /// between them) agree with it. The proposal with the most agreeing recognitions wins, then the smallest spread; it
@@ -1151,6 +1157,16 @@ mod tests {
 
     /// A visit runs from a view's first observation to its last; one observation of another view (a wrong match)
     /// does not end it, a second one does, and the next visit starts where the other view was first seen.
+    #[test]
+    fn a_fix_confirms_the_estimate_only_within_the_spread_of_its_recognitions() {
+        let fix = |spread_m| Fix { experience: 0, offset: Vector3::zeros(), recognitions: 3, spread_m };
+        // Pipeline-dives seed 1 after its 433 s lock loss: 0.99 m from the estimate, recognitions 0.48 m apart.
+        assert!(!fix(0.48).confirms(0.99, 0.2), "a fix farther than its spread corrects");
+        assert!(fix(0.48).confirms(0.3, 0.2));
+        assert!(fix(0.05).confirms(0.15, 0.2), "within the σ floor");
+        assert!(!fix(0.05).confirms(0.25, 0.2));
+    }
+
     #[test]
     fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
         let mut visit = None;
