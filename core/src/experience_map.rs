@@ -127,6 +127,15 @@ pub enum MapChange {
         /// The link that joins it.
         link: usize,
     },
+    /// The pose cells chose another existing experience of the active view. Nothing is linked and the body is
+    /// not re-based: the choice measures nothing (the estimate is kept), so the odometry is still measured from
+    /// the current experience, and links only ever carry measured motion or a placement.
+    Associated {
+        /// The experience chosen before.
+        from: usize,
+        /// The experience chosen now.
+        to: usize,
+    },
     /// The current experience changed to an existing one.
     Moved {
         /// The previous current experience.
@@ -156,6 +165,10 @@ pub struct ExperienceMap {
     links: Vec<Link>,
     by_view: BTreeMap<usize, Vec<usize>>,
     current: usize,
+    /// The existing experience the pose cells chose since the body was last based on an experience (made, or
+    /// placed by a recognition): the one the next choice and the creation rule compare with. `None`: the current one.
+    #[serde(default)]
+    associated: Option<usize>,
     correcting: bool,
     /// Odometry path length at the last update, metres.
     #[serde(default)]
@@ -178,6 +191,8 @@ struct ExperienceMapState {
     links: Vec<Link>,
     by_view: BTreeMap<usize, Vec<usize>>,
     current: usize,
+    #[serde(default)]
+    associated: Option<usize>,
     correcting: bool,
     #[serde(default)]
     path_m: f64,
@@ -199,6 +214,7 @@ impl TryFrom<ExperienceMapState> for ExperienceMap {
             links: s.links,
             by_view: s.by_view,
             current: s.current,
+            associated: s.associated,
             correcting: s.correcting,
             path_m: s.path_m,
             sigma_m: s.sigma_m,
@@ -258,6 +274,7 @@ impl ExperienceMap {
             links: Vec::new(),
             by_view: BTreeMap::new(),
             current: 0,
+            associated: None,
             correcting: false,
             path_m: 0.0,
             sigma_m: 0.0,
@@ -293,6 +310,7 @@ impl ExperienceMap {
     pub fn set_current(&mut self, id: usize) {
         assert!(id < self.experiences.len(), "experience {id} is not in the map");
         self.current = id;
+        self.associated = None;
     }
 
     /// The pose-cell centre at which the body is at `experience_from_body` from experience `id`, wrapped into the
@@ -371,10 +389,14 @@ impl ExperienceMap {
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
-    /// allows); the move keeps the estimate (the current experience composed with the odometry since it), which
-    /// the injections cannot bias, and a loop closure's new link carries it. Where a recognition puts the body is
-    /// measured when its visit ends ([`ExperienceMap::place_visit`]), not at each move: a view is recognised along
-    /// a stretch, and the pose cells' choice within it follows the estimate's own error.
+    /// allows). The choice is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
+    /// (the current experience composed with the odometry since it). A link made there would only repeat the map's
+    /// present geometry between the two experiences, dead reckoning's, with the full weight of a measurement, and
+    /// hold the map to it: the first lap's error would stay in the map however the next recognitions disagree.
+    /// Where a recognition puts the body is measured when its visit ends ([`ExperienceMap::place_visit`]), not at
+    /// each choice: a view is recognised along a stretch, and the pose cells' choice within it follows the
+    /// estimate's own error. The chosen experience is what the next choice and the creation rule compare with; a new
+    /// experience is made from the current one by the odometry since it.
     pub fn update(
         &mut self,
         cell: CellCoord,
@@ -386,7 +408,8 @@ impl ExperienceMap {
         self.path_m = gate.path_m;
         self.sigma_m = gate.sigma_m;
         let estimate = self.experiences[self.current].map_from_experience * current_from_body;
-        let cur = &self.experiences[self.current];
+        let chosen = self.associated.unwrap_or(self.current);
+        let cur = &self.experiences[chosen];
         let view_changed = view != cur.view;
         if !view_changed && self.separation(cell, cur.cell, self.create_thresholds()) <= 1.0 {
             return MapChange::None;
@@ -402,23 +425,16 @@ impl ExperienceMap {
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         match best {
             Some((id, d)) if d <= 1.0 => {
-                if id == self.current {
+                if id == chosen {
                     return MapChange::None;
                 }
-                let from = self.current;
-                let body_in_to = self.experiences[id].map_from_experience.inverse() * estimate;
-                let sigma_m = gate.sigma_m;
-                let new_link = if self.linked(from, id) {
-                    None
-                } else {
-                    Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
-                };
-                self.current = id;
-                MapChange::Moved { from, to: id, new_link, body_in_to, sigma_m }
+                self.associated = (id != self.current).then_some(id);
+                MapChange::Associated { from: chosen, to: id }
             }
             _ => {
                 let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us, gate.unmeasured_m);
                 self.current = id;
+                self.associated = None;
                 MapChange::Created { id, link }
             }
         }
@@ -499,6 +515,7 @@ impl ExperienceMap {
             Some(self.close_loop(from, anchor, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
         };
         self.current = anchor;
+        self.associated = None;
         Some(MapChange::Moved { from, to: anchor, new_link, body_in_to, sigma_m })
     }
 
@@ -645,6 +662,9 @@ impl ExperienceMap {
         }
         if self.current >= n {
             return Err(MapError::Inconsistent("the current experience does not exist"));
+        }
+        if self.associated.is_some_and(|a| a >= n) {
+            return Err(MapError::Inconsistent("the experience the pose cells chose does not exist"));
         }
         if self.dims.contains(&0) || !self.cell_size.iter().all(|c| c.is_finite() && *c > 0.0) {
             return Err(MapError::Inconsistent("the pose-cell size is invalid"));

@@ -263,23 +263,36 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
     assert_eq!(place(&mut s, chosen, 2.0), None, "18 m from the chosen place with σ 0.5 m");
 }
 
-/// A move to an experience of the pose cells' choice changes the map's current experience, not the estimate: the
-/// recognition's measurement is the visit's ([`ExperienceMap::place_visit`]).
+/// The pose cells' choice of an existing experience measures nothing: it is an association, with no link and no
+/// re-basing, so the estimate and the experience it is measured from stay; the recognition's measurement is the
+/// visit's ([`ExperienceMap::place_visit`]). The next choice compares with the chosen experience, and a new one is
+/// made from the current experience by the odometry alone.
 #[test]
-fn a_move_of_the_pose_cells_choice_keeps_the_estimate() {
+fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     use hippo3d_core::experience_map::MapChange;
     let mut s = stretch(3.0, false);
-    let current = s.map.current_experience().map_from_experience;
-    let body = current.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
+    let current = s.map.current();
+    let links = s.map.links().len();
+    let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
     let cell = CellCoord { x: 2.0 * 3.0, ..CELL };
     match s.map.update(cell, Some(0), &body, 50_000_000, s.gate) {
-        MapChange::Moved { to, body_in_to, sigma_m, .. } => {
-            assert_eq!(to, s.run[3], "the pose cells' choice");
-            let at = s.map.experiences()[to].map_from_experience * body_in_to;
-            assert!((at.translation.vector - Vector3::new(2.6, 0.1, 0.0)).norm() < 1e-9, "the estimate moved");
-            assert_eq!(sigma_m, 3.0);
+        MapChange::Associated { to, .. } => assert_eq!(to, s.run[3], "the pose cells' choice"),
+        other => panic!("expected an association, got {other:?}"),
+    }
+    assert_eq!(s.map.current(), current, "the odometry is still measured from the current experience");
+    assert_eq!(s.map.links().len(), links, "no link");
+    // The same choice again changes nothing.
+    assert!(matches!(s.map.update(cell, Some(0), &body, 50_100_000, s.gate), MapChange::None));
+    // Leaving the chosen experience's cell makes a new experience from the current one, where the estimate is.
+    let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(5.0, 0.1, 0.0), 0.0);
+    let cell = CellCoord { x: 2.0 * 3.0 + 20.0, ..CELL };
+    match s.map.update(cell, Some(0), &body, 50_200_000, s.gate) {
+        MapChange::Created { id, link } => {
+            assert_eq!(s.map.links()[link].from, current, "linked from the current experience by odometry");
+            let at = s.map.experiences()[id].map_from_experience.translation.vector;
+            assert!((at - Vector3::new(5.0, 0.1, 0.0)).norm() < 1e-9, "made where the estimate is: {at:?}");
         }
-        other => panic!("expected a move, got {other:?}"),
+        other => panic!("expected a new experience, got {other:?}"),
     }
 }
 
@@ -310,7 +323,7 @@ fn recognised_at(offset: (f64, f64, f64), cell_xy_m: f64) -> bool {
     };
     let (d, z, yaw) = offset;
     match map.update(at(d, z, yaw), Some(0), &Isometry3::identity(), 1, gate) {
-        MapChange::Moved { to, .. } => {
+        MapChange::Associated { to, .. } => {
             assert_eq!(to, seen);
             true
         }
