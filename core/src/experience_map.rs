@@ -389,7 +389,8 @@ impl ExperienceMap {
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
-    /// allows). The choice is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
+    /// allows). The choice is an association ([`MapChange::Associated`]; with `link_pose_cell_choices`, a move
+    /// with a loop-closure link as RatSLAM's, [`MapChange::Moved`]): it links nothing and keeps the estimate
     /// (the current experience composed with the odometry since it). A link made there would only repeat the map's
     /// present geometry between the two experiences, dead reckoning's, with the full weight of a measurement, and
     /// hold the map to it: the first lap's error would stay in the map however the next recognitions disagree.
@@ -428,8 +429,20 @@ impl ExperienceMap {
                 if id == chosen {
                     return MapChange::None;
                 }
-                self.associated = (id != self.current).then_some(id);
-                MapChange::Associated { from: chosen, to: id }
+                if !self.params.link_pose_cell_choices {
+                    self.associated = (id != self.current).then_some(id);
+                    return MapChange::Associated { from: chosen, to: id };
+                }
+                let from = self.current;
+                let body_in_to = self.experiences[id].map_from_experience.inverse() * estimate;
+                let new_link = if self.linked(from, id) {
+                    None
+                } else {
+                    Some(self.close_loop(from, id, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
+                };
+                self.current = id;
+                self.associated = None;
+                MapChange::Moved { from, to: id, new_link, body_in_to, sigma_m: gate.sigma_m }
             }
             _ => {
                 let (id, link) = self.extend(self.current, *current_from_body, cell, view, t_us, gate.unmeasured_m);

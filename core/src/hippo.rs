@@ -592,12 +592,14 @@ impl Hippo3d {
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let current_from_body = state.odom_at_experience.inverse() * odom_now;
         let change = map.update(centre, self.active_view, &current_from_body, input.t_us, gate);
-        if let (MapChange::Associated { to, .. }, Some(visit)) = (&change, &mut self.visit) {
+        if let (MapChange::Associated { to, .. } | MapChange::Moved { to, .. }, Some(visit)) =
+            (&change, &mut self.visit)
+        {
             if map.experiences()[*to].view == Some(visit.view_cell) {
                 visit.agreed = Some(*to);
             }
         }
-        moved |= matches!(change, MapChange::Associated { .. });
+        moved |= matches!(change, MapChange::Associated { .. } | MapChange::Moved { .. });
         self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, false, &mut events);
         let reanchor_m = self.params.relocalisation.reanchor_sigma_m;
         if reanchor_m <= 0.0 || state.unverified_m < reanchor_m {

@@ -183,6 +183,12 @@ pub struct ExperienceMapParams {
     /// (the pipeline's templates are about a metre apart, so another view is usually the next place, not a wrong
     /// match).
     pub visit_outlasts_views: usize,
+    /// Whether the pose cells' choice of an existing experience links it from the current one and re-bases the
+    /// body on it (true: RatSLAM's loop closure, the link carrying the estimate, which holds the map to its present
+    /// geometry) or is only an association (false: links carry measured motion and recognitions' placements only,
+    /// so the correction can move the first lap's dead reckoning; [`crate::experience_map::MapChange::Associated`]).
+    /// false measured better on the development dives, true on the quay of the development multi-dive.
+    pub link_pose_cell_choices: bool,
     /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
     /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
     /// that place by this and the estimate's σ relative to it
@@ -224,6 +230,7 @@ impl Default for ExperienceMapParams {
             view_confirmations: 1,
             view_max_age_s: 10.0,
             visit_outlasts_views: 0,
+            link_pose_cell_choices: false,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
             link_sigma_m: 0.5,

@@ -296,6 +296,31 @@ fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     }
 }
 
+/// With `link_pose_cell_choices` (RatSLAM's loop closure), the choice moves the current experience to the chosen one
+/// with a link that carries the estimate, and the estimate stays where it was.
+#[test]
+fn a_linked_pose_cells_choice_moves_to_it_and_keeps_the_estimate() {
+    use hippo3d_core::experience_map::MapChange;
+    let mut s = stretch(3.0, false);
+    let mut p = s.map.params().clone();
+    p.link_pose_cell_choices = true;
+    s.map.set_params(p);
+    let links = s.map.links().len();
+    let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
+    let cell = CellCoord { x: 2.0 * 3.0, ..CELL };
+    match s.map.update(cell, Some(0), &body, 50_000_000, s.gate) {
+        MapChange::Moved { to, body_in_to, sigma_m, new_link, .. } => {
+            assert_eq!(to, s.run[3], "the pose cells' choice");
+            assert_eq!(s.map.current(), to);
+            assert!(new_link.is_some() && s.map.links().len() == links + 1, "a loop closure");
+            let at = s.map.experiences()[to].map_from_experience * body_in_to;
+            assert!((at.translation.vector - Vector3::new(2.6, 0.1, 0.0)).norm() < 1e-9, "the estimate moved");
+            assert_eq!(sigma_m, 3.0);
+        }
+        other => panic!("expected a move, got {other:?}"),
+    }
+}
+
 /// Whether a view recognised with the pose cells at `offset` (horizontal m, depth m, yaw rad) from where its
 /// experience was made re-uses that experience (a loop closure) or makes a new one, with cells of `cell_xy_m`.
 fn recognised_at(offset: (f64, f64, f64), cell_xy_m: f64) -> bool {
