@@ -389,8 +389,9 @@ impl ExperienceMap {
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
-    /// allows). The choice is an association ([`MapChange::Associated`]; with `link_pose_cell_choices`, a move
-    /// with a loop-closure link as RatSLAM's, [`MapChange::Moved`]): it links nothing and keeps the estimate
+    /// allows). With `link_pose_cell_choices` (the default), the choice is RatSLAM's loop closure: the current
+    /// experience moves to it ([`MapChange::Moved`]), keeping the estimate, with a link that carries the estimate.
+    /// Without, it is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
     /// (the current experience composed with the odometry since it). A link made there would only repeat the map's
     /// present geometry between the two experiences, dead reckoning's, with the full weight of a measurement, and
     /// hold the map to it: the first lap's error would stay in the map however the next recognitions disagree.

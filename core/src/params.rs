@@ -187,7 +187,9 @@ pub struct ExperienceMapParams {
     /// body on it (true: RatSLAM's loop closure, the link carrying the estimate, which holds the map to its present
     /// geometry) or is only an association (false: links carry measured motion and recognitions' placements only,
     /// so the correction can move the first lap's dead reckoning; [`crate::experience_map::MapChange::Associated`]).
-    /// false measured better on the development dives, true on the quay of the development multi-dive.
+    /// false is better on the development dives and Case Study One, but the correction does not yet weigh a
+    /// placement's disagreement by how certain each side is, so it also moves a good first lap towards worse later
+    /// passes: the quay and the pipeline demo (0.43 → 0.61) are worse. Hence true.
     pub link_pose_cell_choices: bool,
     /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
     /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
@@ -230,7 +232,7 @@ impl Default for ExperienceMapParams {
             view_confirmations: 1,
             view_max_age_s: 10.0,
             visit_outlasts_views: 0,
-            link_pose_cell_choices: false,
+            link_pose_cell_choices: true,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
             link_sigma_m: 0.5,

@@ -271,6 +271,9 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
 fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     use hippo3d_core::experience_map::MapChange;
     let mut s = stretch(3.0, false);
+    let mut p = s.map.params().clone();
+    p.link_pose_cell_choices = false;
+    s.map.set_params(p);
     let current = s.map.current();
     let links = s.map.links().len();
     let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
@@ -296,7 +299,7 @@ fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     }
 }
 
-/// With `link_pose_cell_choices` (RatSLAM's loop closure), the choice moves the current experience to the chosen one
+/// With `link_pose_cell_choices` (the default, RatSLAM's loop closure), the choice moves the current experience to the chosen one
 /// with a link that carries the estimate, and the estimate stays where it was.
 #[test]
 fn a_linked_pose_cells_choice_moves_to_it_and_keeps_the_estimate() {
@@ -348,7 +351,7 @@ fn recognised_at(offset: (f64, f64, f64), cell_xy_m: f64) -> bool {
     };
     let (d, z, yaw) = offset;
     match map.update(at(d, z, yaw), Some(0), &Isometry3::identity(), 1, gate) {
-        MapChange::Associated { to, .. } => {
+        MapChange::Associated { to, .. } | MapChange::Moved { to, .. } => {
             assert_eq!(to, seen);
             true
         }
