@@ -25,8 +25,9 @@ pub const MAGIC: &[u8; 12] = b"HIPPO3D-MAP\n";
 /// The format this build writes and reads (2: the core's state holds the search that re-anchors after a DVL gap;
 /// 3: links carry the motion the DVL did not measure, and the correction's state their weights; 4: the map's
 /// creation and matching thresholds are per axis, in metres and radians; 5: the state holds the visit of the view
-/// being recognised).
-pub const FORMAT_VERSION: u32 = 5;
+/// being recognised; 6: the map holds the experience the pose cells chose, and its parameters whether that choice
+/// is linked).
+pub const FORMAT_VERSION: u32 = 6;
 const HEADER_BYTES: usize = 12 + 4 + 8 + 4;
 /// zstd level: maps are written once a dive, read once a dive.
 const ZSTD_LEVEL: i32 = 9;
