@@ -313,13 +313,14 @@ fn a_corrupt_map_is_an_error_not_a_panic() {
     let good = serde_json::to_value(&map).unwrap();
     assert!(serde_json::from_value::<ExperienceMap>(good.clone()).is_ok());
     type Corruption = (&'static str, fn(&mut serde_json::Value));
-    let corruptions: [Corruption; 8] = [
+    let corruptions: [Corruption; 9] = [
         ("a link to a missing experience", |v| v["links"][3]["to"] = 999.into()),
         ("a self link", |v| v["links"][3]["to"] = v["links"][3]["from"].clone()),
         ("a missing link listed", |v| v["experiences"][2]["links_in"][0] = 999.into()),
         ("a link not listed", |v| v["experiences"][2]["links_out"] = serde_json::json!([])),
         ("no odometry link", |v| v["experiences"][5]["links_in"] = serde_json::json!([])),
         ("a current experience that does not exist", |v| v["current"] = 30.into()),
+        ("a chosen experience that does not exist", |v| v["associated"] = 30.into()),
         ("an invalid budget", |v| v["params"]["correction_budget_links_per_step"] = 0.into()),
         ("a solver larger than the map", |v| v["correction"]["n"] = 31.into()),
     ];
