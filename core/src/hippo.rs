@@ -1157,8 +1157,7 @@ mod tests {
         level_pose(Vector3::new(x_m, 0.0, 0.0), 0.0)
     }
 
-    /// A visit runs from a view's first observation to its last; one observation of another view (a wrong match)
-    /// does not end it, a second one does, and the next visit starts where the other view was first seen.
+    /// A fix confirms the estimate only within the spread of its recognitions (at least the σ floor).
     #[test]
     fn a_fix_confirms_the_estimate_only_within_the_spread_of_its_recognitions() {
         let fix = |spread_m| Fix { experience: 0, offset: Vector3::zeros(), recognitions: 3, spread_m };
@@ -1169,6 +1168,8 @@ mod tests {
         assert!(!fix(0.05).confirms(0.25, 0.2));
     }
 
+    /// A visit runs from a view's first observation to its last; one observation of another view (a wrong match)
+    /// does not end it, a second one does, and the next visit starts where the other view was first seen.
     #[test]
     fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
         let mut visit = None;
