@@ -599,6 +599,7 @@ impl Hippo3d {
                 visit.agreed = Some(*to);
             }
         }
+        // A choice of the pose cells, linked or not, defers the re-anchoring to the next step, as a move always has.
         moved |= matches!(change, MapChange::Associated { .. } | MapChange::Moved { .. });
         self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, false, &mut events);
         let reanchor_m = self.params.relocalisation.reanchor_sigma_m;

@@ -263,6 +263,16 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
     assert_eq!(place(&mut s, chosen, 2.0), None, "18 m from the chosen place with σ 0.5 m");
 }
 
+/// The stretch of [`stretch`] with σ 3 m, its map set to link the pose cells' choices or not
+/// (`link_pose_cell_choices`).
+fn stretch_with_linked_choices(linked: bool) -> Stretch {
+    let mut s = stretch(3.0, false);
+    let mut p = s.map.params().clone();
+    p.link_pose_cell_choices = linked;
+    s.map.set_params(p);
+    s
+}
+
 /// The pose cells' choice of an existing experience measures nothing: it is an association, with no link and no
 /// re-basing, so the estimate and the experience it is measured from stay; the recognition's measurement is the
 /// visit's ([`ExperienceMap::place_visit`]). The next choice compares with the chosen experience, and a new one is
@@ -270,10 +280,7 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
 #[test]
 fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     use hippo3d_core::experience_map::MapChange;
-    let mut s = stretch(3.0, false);
-    let mut p = s.map.params().clone();
-    p.link_pose_cell_choices = false;
-    s.map.set_params(p);
+    let mut s = stretch_with_linked_choices(false);
     let current = s.map.current();
     let links = s.map.links().len();
     let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
@@ -299,15 +306,12 @@ fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     }
 }
 
-/// With `link_pose_cell_choices` (the default, RatSLAM's loop closure), the choice moves the current experience to the chosen one
-/// with a link that carries the estimate, and the estimate stays where it was.
+/// With `link_pose_cell_choices` (the default, RatSLAM's loop closure), the choice moves the current experience to
+/// the chosen one with a link that carries the estimate, and the estimate stays where it was.
 #[test]
 fn a_linked_pose_cells_choice_moves_to_it_and_keeps_the_estimate() {
     use hippo3d_core::experience_map::MapChange;
-    let mut s = stretch(3.0, false);
-    let mut p = s.map.params().clone();
-    p.link_pose_cell_choices = true;
-    s.map.set_params(p);
+    let mut s = stretch_with_linked_choices(true);
     let links = s.map.links().len();
     let body = s.map.current_experience().map_from_experience.inverse() * level_pose(Vector3::new(2.6, 0.1, 0.0), 0.0);
     let cell = CellCoord { x: 2.0 * 3.0, ..CELL };
