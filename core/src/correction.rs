@@ -13,7 +13,10 @@
 //! - Given the yaws, positions satisfy L_w t = c, L_w the Laplacian with each link weighted by its position weight
 //!   ([`Link::position_weight`]: a link across motion the DVL did not measure is weak) and c the links' weighted
 //!   offsets rotated by the yaws: one linear solve of L_w δ = c − L_w t. (Eq. 10 weighs every link alike: that is
-//!   L_w when the DVL measured every link; a map with a weak link is always corrected by this solve.)
+//!   L_w when the DVL measured every link; a map with a weak link is always corrected by this solve.) Each
+//!   experience may also be held where it was made, m_i, by h_i ([`Experience::made_position_weight`]): L_w gains
+//!   h_i on its diagonal and the right-hand side h_i (m_i − t_i); a diagonal does not change the tree factor's
+//!   structure below.
 //! - Each solve is conjugate gradients preconditioned by the odometry tree: every experience but the anchor was made
 //!   by a link from an older one (its first incoming link), so those links form a spanning tree in which a parent's
 //!   id is below its children's. The preconditioner M is L without the off-diagonal entries of the other links (the
@@ -33,6 +36,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::experience_map::{level_pose, yaw_of, Experience, Link};
+use super::params::ExperienceMapParams;
 
 /// Work units of one link relaxation of an Eq. 10 sweep (a pose composition, its yaw and their sine and cosine),
 /// the unit of `experience_map.correction_budget_links_per_step`. The costs of the solve's elements below are in
@@ -191,6 +195,9 @@ struct Graph {
     position_degree: Vec<f64>,
     tree_weight: Vec<f64>,
     position_pivot: Vec<f64>,
+    /// Each experience's hold where it was made ([`Experience::made_position_weight`]) times its offset from
+    /// there: its part of the position solve's right-hand side (the hold itself is in `position_degree`).
+    held_offset: Vec<[f64; 3]>,
     terms: Vec<Term>,
 }
 
@@ -240,6 +247,8 @@ pub struct Correction {
     m: usize,
     /// `experience_map.link_sigma_m` for the links' position weights, metres.
     link_sigma_m: f64,
+    /// `experience_map.made_position_weight`.
+    made_position_weight: f64,
     stage: Stage,
     cursor: usize,
     graph: Graph,
@@ -265,13 +274,16 @@ pub(crate) enum Progress {
 }
 
 impl Correction {
-    /// A correction of the map as it is now; `link_sigma_m` weighs the links' positions ([`Link::position_weight`]).
-    pub(crate) fn new(experiences: &[Experience], links: &[Link], link_sigma_m: f64) -> Self {
+    /// A correction of the map as it is now: `params.link_sigma_m` weighs the links' positions
+    /// ([`Link::position_weight`]), `made_position_weight` holds the experiences where they were made
+    /// ([`Experience::made_position_weight`]).
+    pub(crate) fn new(experiences: &[Experience], links: &[Link], params: &ExperienceMapParams) -> Self {
         let n = experiences.len();
         Self {
             n,
             m: links.len(),
-            link_sigma_m,
+            link_sigma_m: params.link_sigma_m,
+            made_position_weight: params.made_position_weight,
             stage: Stage::SnapshotNodes,
             cursor: 1,
             graph: Graph {
@@ -281,6 +293,7 @@ impl Correction {
                 position_degree: vec![0.0; n],
                 tree_weight: vec![1.0; n],
                 position_pivot: vec![0.0; n],
+                held_offset: vec![[0.0; 3]; n],
                 terms: Vec::with_capacity(links.len()),
             },
             yaw: vec![0.0; n],
@@ -386,6 +399,9 @@ impl Correction {
             let tree_link = &links[e.links_in[0]];
             self.graph.parent[i] = tree_link.from;
             self.graph.tree_weight[i] = tree_link.position_weight(self.link_sigma_m);
+            let hold = e.made_position_weight(self.link_sigma_m, self.made_position_weight);
+            self.graph.position_degree[i] += hold;
+            self.graph.held_offset[i] = (hold * (e.made_at - t)).into();
             self.extent_m = self.extent_m.max((t - anchor).norm());
         }
         self.cursor = end;
@@ -483,7 +499,9 @@ impl Correction {
         if end == self.n {
             self.yaw_rounds += 1;
             if self.yaw_step_max < tolerance || self.yaw_rounds >= MAX_YAW_ROUNDS {
-                self.pcg = Some(Pcg::new(self.n, 3));
+                let mut pcg = Pcg::new(self.n, 3);
+                pcg.r = self.graph.held_offset.iter().flatten().copied().collect();
+                self.pcg = Some(pcg);
                 self.next(Stage::PositionResidual, 0);
             } else {
                 self.next(Stage::YawResidual, 0);
@@ -590,6 +608,7 @@ impl Correction {
             g.position_degree.len(),
             g.tree_weight.len(),
             g.position_pivot.len(),
+            g.held_offset.len(),
             self.yaw.len(),
             self.position.len(),
         ];
@@ -605,7 +624,8 @@ impl Correction {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let terms_finite = g.terms.iter().all(|t| finite(&[t.d_ft, t.d_tf]) && finite(&t.t_ft) && finite(&t.t_tf));
         let weights_positive = g.terms.iter().map(|t| t.weight).chain(g.tree_weight.iter().copied()).all(|w| w > 0.0);
-        if !(weights_positive && self.link_sigma_m.is_finite() && self.link_sigma_m > 0.0) {
+        let hold_valid = self.made_position_weight.is_finite() && self.made_position_weight >= 0.0;
+        if !(weights_positive && self.link_sigma_m.is_finite() && self.link_sigma_m > 0.0 && hold_valid) {
             return bad("a link weight is not positive");
         }
         if !(finite(&g.degree)
@@ -615,6 +635,7 @@ impl Correction {
             && finite(&g.position_pivot)
             && finite(&self.yaw)
             && self.position.iter().all(|p| finite(p))
+            && g.held_offset.iter().all(|p| finite(p))
             && terms_finite
             && finite(&[self.extent_m, self.yaw_step_max, self.moved_m, self.turned_rad]))
         {

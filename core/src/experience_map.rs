@@ -42,10 +42,29 @@ pub struct Experience {
     /// One-sigma position uncertainty of the estimate when it was made, metres.
     #[serde(default)]
     pub sigma_m: f64,
+    /// Position in the map frame where it was made (the estimate then, whose σ is `sigma_m`), metres: the
+    /// correction holds it there by that σ (`experience_map.made_position_weight`).
+    pub made_at: Vector3<f64>,
     /// Links from this experience, by id.
     pub(crate) links_out: Vec<usize>,
     /// Links to this experience, by id; the first is the odometry link it was made by (none for the anchor).
     pub(crate) links_in: Vec<usize>,
+}
+
+impl Experience {
+    /// The weight with which the correction holds this experience at `made_at`, relative to a link whose motion
+    /// odometry measured (σ `link_sigma_m`): `scale` × link_sigma_m² / σ², σ its `sigma_m`
+    /// (`experience_map.made_position_weight` is `scale`). So an experience made where the estimate was certain
+    /// (near the start, or just after a recognition placed it) keeps its place where a later, less certain pass
+    /// disagrees with it, and one made after a long dead reckoning gives way. An experience made without a σ (0)
+    /// is not held.
+    pub fn made_position_weight(&self, link_sigma_m: f64, scale: f64) -> f64 {
+        if scale > 0.0 && self.sigma_m > 0.0 {
+            scale * (link_sigma_m / self.sigma_m).powi(2)
+        } else {
+            0.0
+        }
+    }
 }
 
 /// What the map needs to know of the estimate to judge and place a loop closure: how uncertain it is now, and the
@@ -389,9 +408,9 @@ impl ExperienceMap {
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
-    /// allows). With `link_pose_cell_choices` (the default), the choice is RatSLAM's loop closure: the current
+    /// allows). With `link_pose_cell_choices`, the choice is RatSLAM's loop closure: the current
     /// experience moves to it ([`MapChange::Moved`]), keeping the estimate, with a link that carries the estimate.
-    /// Without, it is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
+    /// Without (the default), it is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
     /// (the current experience composed with the odometry since it). A link made there would only repeat the map's
     /// present geometry between the two experiences, dead reckoning's, with the full weight of a measurement, and
     /// hold the map to it: the first lap's error would stay in the map however the next recognitions disagree.
@@ -629,7 +648,7 @@ impl ExperienceMap {
         let budget = self.params.correction_budget_links_per_step as u64;
         let correction = self
             .correction
-            .get_or_insert_with(|| Box::new(Correction::new(&self.experiences, &self.links, self.params.link_sigma_m)));
+            .get_or_insert_with(|| Box::new(Correction::new(&self.experiences, &self.links, &self.params)));
         let progress = correction.run(
             &mut self.experiences,
             &self.links,
@@ -705,8 +724,8 @@ impl ExperienceMap {
         let mut listed_in = vec![false; m];
         for (id, e) in self.experiences.iter().enumerate() {
             let bad = |reason| Err(MapError::Experience { id, reason });
-            if !pose_is_finite(&e.map_from_experience) {
-                return bad("its pose is not finite");
+            if !(pose_is_finite(&e.map_from_experience) && e.made_at.iter().all(|c| c.is_finite())) {
+                return bad("its pose or where it was made is not finite");
             }
             let cell = [e.cell.x, e.cell.y, e.cell.z, e.cell.yaw];
             if !(cell.iter().all(|c| c.is_finite()) && e.path_m.is_finite() && e.sigma_m.is_finite()) {
@@ -755,7 +774,8 @@ impl ExperienceMap {
     }
 
     /// One Gauss–Seidel sweep of Eq. 10 over every experience but the anchor (a map whose links the DVL all
-    /// measured: every link weighs the same). Returns the largest translation (metres) and yaw (radians) move.
+    /// measured: every link weighs the same), each experience's position also held where it was made
+    /// ([`Experience::made_position_weight`]). Returns the largest translation (metres) and yaw (radians) move.
     fn sweep(&mut self) -> (f64, f64) {
         let mut max_move: f64 = 0.0;
         let mut max_turn: f64 = 0.0;
@@ -780,7 +800,9 @@ impl ExperienceMap {
                 let link = &self.links[l];
                 add(self.experiences[link.to].map_from_experience * link.from_to.inverse());
             }
-            let t = sum / n;
+            let made = &self.experiences[i];
+            let hold = made.made_position_weight(self.params.link_sigma_m, self.params.made_position_weight);
+            let t = (sum + hold * made.made_at) / (n + hold);
             let yaw = if sin_sum.hypot(cos_sum) < 1e-12 { own_yaw } else { sin_sum.atan2(cos_sum) };
             max_move = max_move.max((t - own.translation.vector).norm());
             max_turn = max_turn.max(wrapped_delta(yaw, own_yaw, std::f64::consts::TAU).abs());
@@ -793,6 +815,7 @@ impl ExperienceMap {
         let id = self.experiences.len();
         self.experiences.push(Experience {
             map_from_experience: pose,
+            made_at: pose.translation.vector,
             cell,
             view,
             t_us,

@@ -187,9 +187,9 @@ pub struct ExperienceMapParams {
     /// body on it (true: RatSLAM's loop closure, the link carrying the estimate, which holds the map to its present
     /// geometry) or is only an association (false: links carry measured motion and recognitions' placements only,
     /// so the correction can move the first lap's dead reckoning; [`crate::experience_map::MapChange::Associated`]).
-    /// false is better on the development dives and Case Study One, but the correction does not yet weigh a
-    /// placement's disagreement by how certain each side is, so it also moves a good first lap towards worse later
-    /// passes: the quay and the pipeline demo (0.43 → 0.61) are worse. Hence true.
+    /// false needs `made_position_weight`: with links alone, the correction splits a placement's disagreement
+    /// between the two passes however certain each was, and pulls a good first lap towards worse later passes
+    /// (the pipeline demo 0.43 → 0.61).
     pub link_pose_cell_choices: bool,
     /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
     /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
@@ -204,6 +204,13 @@ pub struct ExperienceMapParams {
     /// after a lock loss puts the disagreement in the lost motion rather than bending the map
     /// ([`crate::experience_map::Link::position_weight`]), metres.
     pub link_sigma_m: f64,
+    /// How firmly the correction holds each experience where it was made, by the estimate's σ then
+    /// ([`crate::experience_map::Experience::made_position_weight`]): weight × link_sigma_m² / σ² relative to a
+    /// measured link (0: not held; 1: that σ taken at its word). Without it, the correction splits a
+    /// recognition's disagreement between the two passes by their links alone, however certain each pass was.
+    /// Each experience's dead reckoning is then counted twice (in its links and in its hold), so a full weight
+    /// holds a later pass at its own dead reckoning too: 0.1 measured best on the development dives (0.05–1 tried).
+    pub made_position_weight: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
     /// A map with at most this many links is corrected by whole sweeps, up to `max_sweeps_per_step` a step (the
@@ -232,10 +239,11 @@ impl Default for ExperienceMapParams {
             view_confirmations: 1,
             view_max_age_s: 10.0,
             visit_outlasts_views: 0,
-            link_pose_cell_choices: true,
+            link_pose_cell_choices: false,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
             link_sigma_m: 0.5,
+            made_position_weight: 0.1,
             max_sweeps_per_step: 50,
             full_sweeps_max_links: 400,
             correction_budget_links_per_step: 10_000,
@@ -425,6 +433,7 @@ impl Params {
         positive("experience_map.closure_view_sigma_m", e.closure_view_sigma_m)?;
         positive("experience_map.closure_view_sigma_yaw_rad", e.closure_view_sigma_yaw_rad)?;
         positive("experience_map.link_sigma_m", e.link_sigma_m)?;
+        non_negative("experience_map.made_position_weight", e.made_position_weight)?;
         let c = e.view_confirmations;
         check("experience_map.view_confirmations", c as f64, (1..=100).contains(&c), "must be 1 ..= 100")?;
         let v = e.visit_outlasts_views;

@@ -429,3 +429,94 @@ fn a_map_with_weak_links_is_solved_to_the_weighted_fixed_point() {
         }
     }
 }
+
+/// `map` with each experience made with the estimate's σ `sigma_m(id)` (metres), as an estimate that knew it
+/// would have made it.
+fn made_with_sigmas(map: &ExperienceMap, sigma_m: impl Fn(usize) -> f64) -> ExperienceMap {
+    let mut state = serde_json::to_value(map).expect("a map serialises");
+    for (id, e) in state["experiences"].as_array_mut().expect("experiences").iter_mut().enumerate() {
+        e["sigma_m"] = serde_json::json!(sigma_m(id));
+    }
+    serde_json::from_value(state).expect("the map is still whole")
+}
+
+/// Out along x for 10 m, a metre a step, with exact odometry and a σ that grows from 0.2 m by 2 % of the path;
+/// back along the same line with odometry 10 % long and a σ that has grown to 1.5 m. Experience 19, truly at 1 m
+/// but dead-reckoned at 0.1 m, is recognised as experience 1. Returns the graph and the true position of each
+/// experience relative to the anchor.
+fn out_and_back_with_a_worse_way_back() -> (Graph, Vec<f64>) {
+    let step = |dx: f64| level_pose(Vector3::new(dx, 0.0, 0.0), 0.0);
+    let mut made_from: Vec<(usize, Isometry3<f64>)> = (0..10).map(|i| (i, step(1.0))).collect();
+    made_from.extend((10..19).map(|i| (i, step(-1.1))));
+    let truth = (0..=10).map(f64::from).chain((1..=9).map(|k| 10.0 - f64::from(k))).collect();
+    (Graph { made_from, closures: vec![(19, 1, Isometry3::identity())], unmeasured_m: vec![] }, truth)
+}
+
+/// Largest and RMS distance of experiences `ids` from their true positions (relative to the anchor), metres.
+fn errors_of(map: &ExperienceMap, truth: &[f64], ids: std::ops::Range<usize>) -> (f64, f64) {
+    let anchor = map.experiences()[0].map_from_experience;
+    let n = ids.len() as f64;
+    let (largest, squares) = ids.fold((0.0f64, 0.0), |(largest, squares), i| {
+        let at = (anchor.inverse() * map.experiences()[i].map_from_experience).translation.vector;
+        let error = (at - Vector3::new(truth[i], 0.0, 0.0)).norm();
+        (largest.max(error), squares + error * error)
+    });
+    (largest, (squares / n).sqrt())
+}
+
+#[test]
+fn a_certain_pass_keeps_its_place_where_a_less_certain_one_disagrees() {
+    let sigma_m = |id: usize| if id <= 10 { 0.2 + 0.02 * id as f64 } else { 0.4 + 0.11 * (id - 10) as f64 };
+    let held = ExperienceMapParams::default().made_position_weight;
+    assert!(held > 0.0, "the default holds experiences where they were made");
+    for (params, how) in [(bounded(97), "bounded solve"), (ExperienceMapParams::default(), "sweeps")] {
+        let (graph, truth) = out_and_back_with_a_worse_way_back();
+        let errors = |made_position_weight: f64| {
+            let params = ExperienceMapParams { made_position_weight, ..params.clone() };
+            let mut map = made_with_sigmas(&graph.build(&params), sigma_m);
+            settle(&mut map, 100_000);
+            (errors_of(&map, &truth, 1..11).0, errors_of(&map, &truth, 19..20).0, errors_of(&map, &truth, 1..20).1)
+        };
+        let (out_free, recognised_free, rms_free) = errors(0.0);
+        let (out_held, recognised_held, rms_held) = errors(held);
+        eprintln!(
+            "DIAG {how}: largest error out {out_free:.3} -> {out_held:.3} m, at the recognised place \
+             {recognised_free:.3} -> {recognised_held:.3} m, RMS {rms_free:.3} -> {rms_held:.3} m"
+        );
+        // Unheld, the 0.9 m the way back overran is spread over both ways alike.
+        assert!(out_free > 0.3, "{how}: unheld, the way out moved only {out_free:.3} m");
+        assert!(out_held < 0.25 * out_free, "{how}: the certain way out moved {out_held:.3} m (unheld {out_free:.3})");
+        // The way back takes the disagreement; each experience is also held at its own dead reckoning, weakly, so
+        // the recognised place keeps a little of the 0.9 m.
+        assert!(recognised_held < 0.25, "{how}: the recognised place is {recognised_held:.3} m off");
+        assert!(rms_held < 0.8 * rms_free, "{how}: {rms_held:.3} m RMS held, {rms_free:.3} m unheld");
+        // Held as firmly as the σ says, the dead reckoning is counted twice (in the links and in the holds): the
+        // way back stays near its own, and the map is no better than unheld.
+        let (_, recognised_firm, rms_firm) = errors(1.0);
+        assert!(recognised_firm > recognised_held && rms_firm > rms_held, "{how}: held firmly");
+    }
+}
+
+#[test]
+fn held_experiences_are_solved_to_the_same_fixed_point_as_by_sweeps() {
+    for seed in 1..=3 {
+        let graph = random_graph(seed, 80, 2 + seed as usize);
+        let sigma_m = |id: usize| 0.2 + 0.03 * id as f64;
+        let held = |params: ExperienceMapParams| {
+            made_with_sigmas(&graph.build(&ExperienceMapParams { made_position_weight: 0.5, ..params }), sigma_m)
+        };
+        let mut reference = held(sweeps_to_convergence());
+        settle(&mut reference, 1_000);
+        let mut free = graph.build(&sweeps_to_convergence());
+        settle(&mut free, 1_000);
+        let (held_apart, _) = difference(&reference, &free);
+        assert!(held_apart > 0.05, "seed {seed}: holding moved the fixed point only {held_apart:.3} m");
+        for budget in [10, 97] {
+            let mut map = held(bounded(budget));
+            settle(&mut map, 1_000_000);
+            let (dm, dr) = difference(&map, &reference);
+            eprintln!("DIAG seed {seed} budget {budget}: {dm:.2e} m {dr:.2e} rad from the held sweeps");
+            assert!(dm < 1e-3 && dr < 1e-4, "seed {seed}, budget {budget}: {dm:.2e} m, {dr:.2e} rad from the sweeps");
+        }
+    }
+}
