@@ -574,13 +574,16 @@ impl Correction {
         }
     }
 
-    /// Re-places the experiences made since the snapshot along their odometry links (parents come first).
+    /// Re-places the experiences made since the snapshot along their odometry links (parents come first). Where
+    /// each was made moves with it: it was made by an estimate based on its uncorrected parent.
     fn replace(&mut self, experiences: &mut [Experience], links: &[Link], budget: &mut u64) {
         let end = chunk_end(self.cursor, experiences.len(), COST_REPLACE, budget);
         for i in self.cursor..end {
             let link = &links[experiences[i].links_in[0]];
             let pose = experiences[link.from].map_from_experience * link.from_to;
-            experiences[i].map_from_experience = level_pose(pose.translation.vector, yaw_of(&pose.rotation));
+            let e = &mut experiences[i];
+            e.made_at += pose.translation.vector - e.map_from_experience.translation.vector;
+            e.map_from_experience = level_pose(pose.translation.vector, yaw_of(&pose.rotation));
         }
         self.cursor = end;
         if end == experiences.len() {

@@ -408,10 +408,10 @@ impl ExperienceMap {
     ///
     /// The pose cells choose the experience (the closest of the active view's in pose-cell space, within
     /// `match_distance_m`, `match_depth_m` and `match_yaw_rad`, [`ExperienceMap::separation`], that the gate
-    /// allows). With `link_pose_cell_choices`, the choice is RatSLAM's loop closure: the current
-    /// experience moves to it ([`MapChange::Moved`]), keeping the estimate, with a link that carries the estimate.
-    /// Without (the default), it is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate
-    /// (the current experience composed with the odometry since it). A link made there would only repeat the map's
+    /// allows). With `link_pose_cell_choices`, the choice is RatSLAM's loop closure: the current experience moves
+    /// to it ([`MapChange::Moved`]), keeping the estimate, with a link that carries the estimate. Without (the
+    /// default), it is an association ([`MapChange::Associated`]): it links nothing and keeps the estimate (the
+    /// current experience composed with the odometry since it). A link made there would only repeat the map's
     /// present geometry between the two experiences, dead reckoning's, with the full weight of a measurement, and
     /// hold the map to it: the first lap's error would stay in the map however the next recognitions disagree.
     /// Where a recognition puts the body is measured when its visit ends ([`ExperienceMap::place_visit`]), not at

@@ -278,10 +278,17 @@ fn an_experience_made_during_a_solve_is_re_placed_on_its_corrected_parent() {
     assert!(map.correction().is_some());
     let step = level_pose(Vector3::new(0.5, 0.0, 0.0), 0.1);
     let (leaf, _) = map.extend(30, step, CELL, None, 0, 0.0);
+    let made_at = map.experiences()[leaf].made_at;
+    assert_eq!(made_at, map.experiences()[leaf].map_from_experience.translation.vector, "made where it was put");
     settle(&mut map, 1_000_000);
     let expected = map.experiences()[30].map_from_experience * step;
-    let (dm, dr) = difference_of(&map.experiences()[leaf].map_from_experience, &expected);
+    let re_placed = &map.experiences()[leaf];
+    let (dm, dr) = difference_of(&re_placed.map_from_experience, &expected);
     assert!(dm < 1e-12 && dr < 1e-12, "the new experience hangs from its parent ({dm:.1e} m, {dr:.1e} rad)");
+    // It was made by an estimate based on the uncorrected parent: where it was made moves with it.
+    let moved = re_placed.made_at - re_placed.map_from_experience.translation.vector;
+    assert!(moved.norm() < 1e-12, "where it was made did not move with it ({:.1e} m)", moved.norm());
+    assert!((re_placed.made_at - made_at).norm() > 0.01, "the correction moved its parent");
 }
 
 fn difference_of(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
