@@ -57,15 +57,20 @@ impl Experience {
     /// (`experience_map.made_position_weight` is `scale`). So an experience made where the estimate was certain
     /// (near the start, or just after a recognition placed it) keeps its place where a later, less certain pass
     /// disagrees with it, and one made after a long dead reckoning gives way. An experience made without a σ (0)
-    /// is not held.
+    /// is not held; the weight is at most [`MAX_MADE_POSITION_WEIGHT`] (a σ of almost nothing, as a corrupt map
+    /// may hold, would make it infinite).
     pub fn made_position_weight(&self, link_sigma_m: f64, scale: f64) -> f64 {
         if scale > 0.0 && self.sigma_m > 0.0 {
-            scale * (link_sigma_m / self.sigma_m).powi(2)
+            (scale * (link_sigma_m / self.sigma_m).powi(2)).min(MAX_MADE_POSITION_WEIGHT)
         } else {
             0.0
         }
     }
 }
+
+/// The largest weight of an experience's hold where it was made, relative to a measured link: held a million times
+/// more firmly than a link, it stays where it was made as if fixed.
+pub const MAX_MADE_POSITION_WEIGHT: f64 = 1e6;
 
 /// What the map needs to know of the estimate to judge and place a loop closure: how uncertain it is now, and the
 /// gate. A closure is refused when the estimate is farther from the recognised experience than `sigmas` ×

@@ -527,3 +527,21 @@ fn held_experiences_are_solved_to_the_same_fixed_point_as_by_sweeps() {
         }
     }
 }
+
+#[test]
+fn an_experience_made_with_almost_no_sigma_is_held_but_keeps_the_map_finite() {
+    // A corrupt map may say any finite σ; 1e-200 m would make the hold infinite.
+    let graph = ring(60, 0);
+    for (params, how) in [(bounded(97), "bounded solve"), (ExperienceMapParams::default(), "sweeps")] {
+        let mut map = made_with_sigmas(&graph.build(&params), |id| if id == 30 { 1e-200 } else { 0.5 });
+        settle(&mut map, 1_000_000);
+        let e = &map.experiences()[30];
+        assert!(map.experiences().iter().all(|e| e
+            .map_from_experience
+            .translation
+            .vector
+            .iter()
+            .all(|c| c.is_finite())));
+        assert!((e.map_from_experience.translation.vector - e.made_at).norm() < 1e-3, "{how}: held where it was made");
+    }
+}
