@@ -1,9 +1,10 @@
 //! The bounded experience-map correction: the fixed point of Eq. 10 by a sparse pose-graph solve that runs in the
 //! background, at most a fixed amount of work per step (DESIGN.md §2.3; [`crate::experience_map`]).
 //!
-//! Eq. 10 sweeps move every experience but the anchor to the average of its own pose and of its links' estimates;
-//! they stop where every experience sits at the average of its links' estimates alone. That fixed point is what
-//! this module computes, without sweeping the whole map step after step:
+//! Eq. 10 sweeps move every experience but the anchor to the average of its own pose and of its links' estimates
+//! (and of where it was made, by its hold); they stop where every experience sits at the average of its links'
+//! estimates (and hold) alone. That fixed point is what this module computes, without sweeping the whole map step
+//! after step:
 //!
 //! - Yaw does not depend on position: at the fixed point F_i(y) = Σ_links sin(ŷ_l − y_i) = 0 for every experience
 //!   i, ŷ_l the yaw its link l estimates for it (the circular mean of the estimates is y_i). Chord–Newton:
@@ -627,9 +628,11 @@ impl Correction {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let terms_finite = g.terms.iter().all(|t| finite(&[t.d_ft, t.d_tf]) && finite(&t.t_ft) && finite(&t.t_tf));
         let weights_positive = g.terms.iter().map(|t| t.weight).chain(g.tree_weight.iter().copied()).all(|w| w > 0.0);
-        let hold_valid = self.made_position_weight.is_finite() && self.made_position_weight >= 0.0;
-        if !(weights_positive && self.link_sigma_m.is_finite() && self.link_sigma_m > 0.0 && hold_valid) {
+        if !(weights_positive && self.link_sigma_m.is_finite() && self.link_sigma_m > 0.0) {
             return bad("a link weight is not positive");
+        }
+        if !(self.made_position_weight.is_finite() && self.made_position_weight >= 0.0) {
+            return bad("the weight of the holds where experiences were made is not a finite number ≥ 0");
         }
         if !(finite(&g.degree)
             && finite(&g.pivot)

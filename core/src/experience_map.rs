@@ -8,7 +8,9 @@
 //! position and of the estimates its links give (pos_j · T_ji for an incoming link, pos_k · T_ik⁻¹ for an outgoing
 //! one), its yaw to the circular mean of the same estimates. Sweeps (in id order, each using the positions already
 //! updated) repeat until the largest move is below a tolerance, at most a set number per step; a correction not
-//! finished in one step continues in the next.
+//! finished in one step continues in the next. Beyond the paper, each experience's position is also held where it
+//! was made, by the estimate's σ then ([`Experience::made_position_weight`]): that place joins the average with
+//! its weight.
 //!
 //! A map of at most `full_sweeps_max_links` links is corrected exactly so. A larger one is corrected by
 //! [`crate::correction`] instead: the same fixed point by a sparse solve, in the background, with at most

@@ -1,5 +1,7 @@
 //! The bounded map correction: it converges to the map the full Eq. 10 sweeps converge to, does not depend on the
-//! budget, copes with a map that changes while it runs, and leaves a small map to exactly the sweeps of old.
+//! budget, copes with a map that changes while it runs, and leaves a small map to exactly the sweeps of old (with
+//! no holds: their experiences are made without a σ). The holds where experiences were made: their fixed point,
+//! what they do to a certain and a less certain pass, and a σ of almost nothing.
 
 use hippo3d_core::experience_map::{level_pose, yaw_of, ExperienceMap};
 use hippo3d_core::params::ExperienceMapParams;
@@ -178,6 +180,16 @@ fn the_result_does_not_depend_on_the_budget() {
     settle(&mut a, 10_000_000);
     settle(&mut b, 100_000);
     assert_eq!(a.experiences(), b.experiences(), "the same map, bit for bit, whatever the chunks");
+    // And with the experiences held where they were made.
+    let sigma_m = |id: usize| 0.2 + 0.02 * id as f64;
+    let mut a = made_with_sigmas(&graph.build(&bounded(1)), sigma_m);
+    let mut b = made_with_sigmas(&graph.build(&bounded(150)), sigma_m);
+    settle(&mut a, 10_000_000);
+    settle(&mut b, 100_000);
+    assert_eq!(a.experiences(), b.experiences(), "held: the same map, bit for bit, whatever the chunks");
+    let built = made_with_sigmas(&graph.build(&bounded(1)), sigma_m);
+    assert_eq!(a.experiences()[0], built.experiences()[0], "held: the anchor does not move");
+    assert_ne!(a.experiences(), built.experiences(), "the correction moved the rest");
 }
 
 #[test]

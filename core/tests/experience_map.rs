@@ -306,7 +306,7 @@ fn the_pose_cells_choice_links_nothing_and_keeps_the_estimate() {
     }
 }
 
-/// With `link_pose_cell_choices` (the default, RatSLAM's loop closure), the choice moves the current experience to
+/// With `link_pose_cell_choices` (RatSLAM's loop closure; not the default), the choice moves the current experience to
 /// the chosen one with a link that carries the estimate, and the estimate stays where it was.
 #[test]
 fn a_linked_pose_cells_choice_moves_to_it_and_keeps_the_estimate() {

@@ -26,7 +26,8 @@ pub const MAGIC: &[u8; 12] = b"HIPPO3D-MAP\n";
 /// 3: links carry the motion the DVL did not measure, and the correction's state their weights; 4: the map's
 /// creation and matching thresholds are per axis, in metres and radians; 5: the state holds the visit of the view
 /// being recognised; 6: the map holds the experience the pose cells chose, and its parameters whether that choice
-/// is linked).
+/// is linked; 7: experiences hold where they were made, and the correction's state and the parameters how firmly
+/// it holds them there).
 pub const FORMAT_VERSION: u32 = 7;
 const HEADER_BYTES: usize = 12 + 4 + 8 + 4;
 /// zstd level: maps are written once a dive, read once a dive.
