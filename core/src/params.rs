@@ -209,7 +209,8 @@ pub struct ExperienceMapParams {
     /// measured link (0: not held; 1: that σ taken at its word). Without it, the correction splits a
     /// recognition's disagreement between the two passes by their links alone, however certain each pass was.
     /// Each experience's dead reckoning is then counted twice (in its links and in its hold), so a full weight
-    /// holds a later pass at its own dead reckoning too: 0.1 measured best on the development dives (0.1–1 tried).
+    /// holds a later pass at its own dead reckoning too: 0.05 and 0.1 measured alike and best on the development
+    /// dives (0.05–1 tried).
     pub made_position_weight: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
