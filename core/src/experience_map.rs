@@ -116,8 +116,10 @@ pub struct Link {
     pub loop_closure: bool,
     /// Data time at creation, µs.
     pub t_us: u64,
-    /// Position σ of the motion within `from_to` that odometry did not measure (a DVL gap bridged with the last
-    /// velocity, or motion lost), metres: such a link is weaker in the correction ([`Link::position_weight`]).
+    /// Position σ of what within `from_to` odometry did not measure, metres: a DVL gap bridged with the last
+    /// velocity, motion lost, or a recognition (a visit's placement joins the current experience to the place
+    /// where the view was learned, which the view knows only to `closure_view_sigma_m`,
+    /// [`ExperienceMap::place_visit`]). Such a link is weaker in the correction ([`Link::position_weight`]).
     #[serde(default)]
     pub unmeasured_m: f64,
 }
@@ -504,7 +506,10 @@ impl ExperienceMap {
     /// heading; then only the position is fused).
     ///
     /// The body is then placed relative to that experience ([`MapChange::Moved`]; a loop closure when the two were
-    /// not linked). `None` when the visit's middle is farther from it than the gate allows ([`ClosureGate`]).
+    /// not linked). The closure's link is as certain as the recognition, not as a measured motion: it carries
+    /// `closure_view_sigma_m` (with the motion since the current experience that odometry did not measure) as
+    /// [`Link::unmeasured_m`], so where it disagrees with the links the DVL measured, the correction bends it
+    /// rather than them. `None` when the visit's middle is farther from it than the gate allows ([`ClosureGate`]).
     /// # Panics
     /// If `chosen` is not an experience of this map.
     pub fn place_visit(
@@ -552,7 +557,9 @@ impl ExperienceMap {
         let new_link = if from == anchor || self.linked(from, anchor) {
             None
         } else {
-            Some(self.close_loop(from, anchor, current_from_body * body_in_to.inverse(), t_us, gate.unmeasured_m))
+            // The link is as certain as the recognition: the view places the body only to σ_view of the anchor.
+            let unmeasured_m = gate.unmeasured_m.hypot(self.params.closure_view_sigma_m);
+            Some(self.close_loop(from, anchor, current_from_body * body_in_to.inverse(), t_us, unmeasured_m))
         };
         self.current = anchor;
         self.associated = None;
@@ -636,7 +643,7 @@ impl ExperienceMap {
     ///
     /// A map of at most `full_sweeps_max_links` links, all of whose motion the DVL measured, runs up to
     /// `max_sweeps_per_step` sweeps of Eq. 10, stopping when the largest move is below the tolerances (exactly as
-    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion (weak in
+    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion or a recognition (weak in
     /// position, [`Link::position_weight`]: sweeps would converge across it only slowly and stop short of it by
     /// their tolerance), runs the bounded solve ([`crate::correction`]) for at most
     /// `correction_budget_links_per_step` link relaxations of work towards the (weighted) fixed point; the map

@@ -194,7 +194,8 @@ pub struct ExperienceMapParams {
     /// One-sigma distance of a recognised view's visit (its middle) from where its template was learned (a place
     /// is recognised over about this much of the path around it): when the visit ends, its middle is fused with
     /// that place by this and the estimate's σ relative to it
-    /// ([`crate::experience_map::ExperienceMap::place_visit`]), metres.
+    /// ([`crate::experience_map::ExperienceMap::place_visit`]), and the loop closure's link weighs in the correction
+    /// as a link of this much unmeasured motion ([`crate::experience_map::Link::position_weight`]), metres.
     pub closure_view_sigma_m: f64,
     /// The same for the heading, radians.
     pub closure_view_sigma_yaw_rad: f64,

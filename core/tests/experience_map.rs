@@ -263,6 +263,54 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
     assert_eq!(place(&mut s, chosen, 2.0), None, "18 m from the chosen place with σ 0.5 m");
 }
 
+/// A visit's placement is a recognition, not a measured motion: its loop closure's link weighs as a link across
+/// `closure_view_sigma_m` of unmeasured motion (with the motion since the current experience that odometry did
+/// not measure), so where it disagrees with the links the DVL measured, the correction bends it rather than them.
+/// Here the placement closes a loop of two measured links (the anchor to where the view was learned, and to the
+/// estimate's branch) and itself: weighed as a measured link, it would take a third of the disagreement and the
+/// correction would move the learned place by a third; weighed as the recognition it is (a fifth of a measured
+/// link's weight), it takes 5/7 and the learned place moves by 1/7.
+#[test]
+fn a_visits_loop_closure_weighs_as_the_recognition_and_gives_way_to_measured_motion() {
+    let p = params();
+    let link_weight = |unmeasured_m: f64| {
+        let s2 = p.link_sigma_m * p.link_sigma_m;
+        s2 / (s2 + unmeasured_m * unmeasured_m)
+    };
+    let mut s = stretch(3.0, false);
+    let learned_at = |s: &Stretch| s.map.experiences()[s.run[0]].map_from_experience.translation.vector;
+    assert!(learned_at(&s).norm() < 1e-12);
+    let links = s.map.links().len();
+    let chosen = s.run[5];
+    place(&mut s, chosen, 2.0).expect("a plausible visit is placed");
+    let closure = s.map.links()[links].clone();
+    assert!(closure.loop_closure && closure.to == s.run[0], "{closure:?}");
+    let weight = closure.position_weight(p.link_sigma_m);
+    assert!((weight - link_weight(p.closure_view_sigma_m)).abs() < 1e-12, "weight {weight}");
+    let placed_at = s.map.experiences()[closure.from].map_from_experience * closure.from_to;
+    let disagreement = placed_at.translation.vector - learned_at(&s);
+    assert!(disagreement.norm() > 3.0, "the placement disagrees with the measured links by {disagreement:?}");
+    for _ in 0..10_000 {
+        s.map.correct();
+        if !s.map.is_correcting() {
+            break;
+        }
+    }
+    assert!(!s.map.is_correcting(), "the correction settles");
+    let moved = learned_at(&s);
+    let share = moved.norm() / disagreement.norm();
+    assert!((share - 1.0 / 7.0).abs() < 0.02, "the learned place moved by {share:.3} of the disagreement, not 1/7");
+    assert!(moved.angle(&disagreement) < 0.02, "moved {moved:?}, towards the placement {disagreement:?}");
+
+    // Motion since the current experience that odometry did not measure weakens the link further.
+    let mut s = stretch(3.0, false);
+    s.gate.unmeasured_m = 2.0;
+    let links = s.map.links().len();
+    place(&mut s, chosen, 2.0).expect("a plausible visit is placed");
+    let weight = s.map.links()[links].position_weight(p.link_sigma_m);
+    assert!((weight - link_weight(2.0f64.hypot(p.closure_view_sigma_m))).abs() < 1e-12, "weight {weight}");
+}
+
 /// The stretch of [`stretch`] with σ 3 m, its map set to link the pose cells' choices or not
 /// (`link_pose_cell_choices`).
 fn stretch_with_linked_choices(linked: bool) -> Stretch {
