@@ -203,7 +203,8 @@ pub struct ExperienceMapParams {
     /// across motion the DVL did not measure (a bridged or lost gap, σ u from `uncertainty.bridged_mps` and
     /// `lost_mps`) weighs link_sigma_m² / (link_sigma_m² + u²) of a measured one in position, so a loop closure
     /// after a lock loss puts the disagreement in the lost motion rather than bending the map
-    /// ([`crate::experience_map::Link::position_weight`]), metres.
+    /// ([`crate::experience_map::Link::position_weight`]); a visit's loop closure is such a link with u =
+    /// `closure_view_sigma_m`, metres.
     pub link_sigma_m: f64,
     /// How firmly the correction holds each experience where it was made, by the estimate's σ then
     /// ([`crate::experience_map::Experience::made_position_weight`]): weight × link_sigma_m² / σ² relative to a
