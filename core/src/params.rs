@@ -211,8 +211,9 @@ pub struct ExperienceMapParams {
     /// measured link (0: not held; 1: that σ taken at its word). Without it, the correction splits a
     /// recognition's disagreement between the two passes by their links alone, however certain each pass was.
     /// Each experience's dead reckoning is then counted twice (in its links and in its hold), so a full weight
-    /// holds a later pass at its own dead reckoning too: 0.05 and 0.1 measured alike and best on the development
-    /// dives (0.05–1 tried).
+    /// holds a later pass at its own dead reckoning too. On the development dives, with a visit's loop closure
+    /// weighed as its recognition, 0.02 was best of 0–0.25 (0 gives the same median and a worse worst, and the
+    /// pipeline demo needed the hold while those links weighed as measured motion).
     pub made_position_weight: f64,
     /// Correction sweeps at most per step.
     pub max_sweeps_per_step: usize,
@@ -246,7 +247,7 @@ impl Default for ExperienceMapParams {
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
             link_sigma_m: 0.5,
-            made_position_weight: 0.1,
+            made_position_weight: 0.02,
             max_sweeps_per_step: 50,
             full_sweeps_max_links: 400,
             correction_budget_links_per_step: 10_000,

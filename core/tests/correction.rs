@@ -497,13 +497,19 @@ fn a_certain_pass_keeps_its_place_where_a_less_certain_one_disagrees() {
             (errors_of(&map, &truth, 1..11).0, errors_of(&map, &truth, 19..20).0, errors_of(&map, &truth, 1..20).1)
         };
         let (out_free, recognised_free, rms_free) = errors(0.0);
-        let (out_held, recognised_held, rms_held) = errors(held);
+        let (out_default, _, rms_default) = errors(held);
+        let (out_held, recognised_held, rms_held) = errors(0.1);
         eprintln!(
-            "DIAG {how}: largest error out {out_free:.3} -> {out_held:.3} m, at the recognised place \
-             {recognised_free:.3} -> {recognised_held:.3} m, RMS {rms_free:.3} -> {rms_held:.3} m"
+            "DIAG {how}: largest error out {out_free:.3} -> {out_default:.3} (default) / {out_held:.3} m (0.1), at \
+             the recognised place {recognised_free:.3} -> {recognised_held:.3} m, RMS {rms_free:.3} -> \
+             {rms_default:.3} / {rms_held:.3} m"
         );
         // Unheld, the 0.9 m the way back overran is spread over both ways alike.
         assert!(out_free > 0.3, "{how}: unheld, the way out moved only {out_free:.3} m");
+        // The default hold (small: the dead reckoning is in the links too) keeps the certain way out nearer.
+        assert!(out_default < 0.6 * out_free, "{how}: by default the way out moved {out_default:.3} m");
+        assert!(rms_default < 0.6 * rms_free, "{how}: {rms_default:.3} m RMS by default, {rms_free:.3} m unheld");
+        // Held at 0.1, it hardly moves.
         assert!(out_held < 0.25 * out_free, "{how}: the certain way out moved {out_held:.3} m (unheld {out_free:.3})");
         // The way back takes the disagreement; each experience is also held at its own dead reckoning, weakly, so
         // the recognised place keeps a little of the 0.9 m.
