@@ -643,9 +643,9 @@ impl ExperienceMap {
     ///
     /// A map of at most `full_sweeps_max_links` links, all of whose motion the DVL measured, runs up to
     /// `max_sweeps_per_step` sweeps of Eq. 10, stopping when the largest move is below the tolerances (exactly as
-    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion or a recognition (weak in
-    /// position, [`Link::position_weight`]: sweeps would converge across it only slowly and stop short of it by
-    /// their tolerance), runs the bounded solve ([`crate::correction`]) for at most
+    /// the map has always been corrected). A larger map, or one with a link across unmeasured motion or a
+    /// recognition (weak in position, [`Link::position_weight`]: sweeps would converge across it only slowly and
+    /// stop short of it by their tolerance), runs the bounded solve ([`crate::correction`]) for at most
     /// `correction_budget_links_per_step` link relaxations of work towards the (weighted) fixed point; the map
     /// changes when it is done, and a loop closed meanwhile is corrected by the next solve.
     ///
