@@ -273,10 +273,6 @@ fn a_visit_of_a_look_alike_place_is_placed_at_that_place_and_an_implausible_one_
 #[test]
 fn a_visits_loop_closure_weighs_as_the_recognition_and_gives_way_to_measured_motion() {
     let p = params();
-    let link_weight = |unmeasured_m: f64| {
-        let s2 = p.link_sigma_m * p.link_sigma_m;
-        s2 / (s2 + unmeasured_m * unmeasured_m)
-    };
     let mut s = stretch(3.0, false);
     let learned_at = |s: &Stretch| s.map.experiences()[s.run[0]].map_from_experience.translation.vector;
     assert!(learned_at(&s).norm() < 1e-12);
@@ -285,18 +281,18 @@ fn a_visits_loop_closure_weighs_as_the_recognition_and_gives_way_to_measured_mot
     place(&mut s, chosen, 2.0).expect("a plausible visit is placed");
     let closure = s.map.links()[links].clone();
     assert!(closure.loop_closure && closure.to == s.run[0], "{closure:?}");
+    assert_eq!(closure.unmeasured_m, p.closure_view_sigma_m, "the link carries the recognition's σ");
     let weight = closure.position_weight(p.link_sigma_m);
-    assert!((weight - link_weight(p.closure_view_sigma_m)).abs() < 1e-12, "weight {weight}");
+    assert!((weight - 0.2).abs() < 1e-12, "weight {weight}: 0.5² / (0.5² + 1²) of a measured link");
     let placed_at = s.map.experiences()[closure.from].map_from_experience * closure.from_to;
     let disagreement = placed_at.translation.vector - learned_at(&s);
     assert!(disagreement.norm() > 3.0, "the placement disagrees with the measured links by {disagreement:?}");
-    for _ in 0..10_000 {
+    let mut steps = 0;
+    while s.map.is_correcting() {
         s.map.correct();
-        if !s.map.is_correcting() {
-            break;
-        }
+        steps += 1;
+        assert!(steps < 10_000, "the correction does not settle");
     }
-    assert!(!s.map.is_correcting(), "the correction settles");
     let moved = learned_at(&s);
     let share = moved.norm() / disagreement.norm();
     assert!((share - 1.0 / 7.0).abs() < 0.02, "the learned place moved by {share:.3} of the disagreement, not 1/7");
@@ -307,8 +303,7 @@ fn a_visits_loop_closure_weighs_as_the_recognition_and_gives_way_to_measured_mot
     s.gate.unmeasured_m = 2.0;
     let links = s.map.links().len();
     place(&mut s, chosen, 2.0).expect("a plausible visit is placed");
-    let weight = s.map.links()[links].position_weight(p.link_sigma_m);
-    assert!((weight - link_weight(2.0f64.hypot(p.closure_view_sigma_m))).abs() < 1e-12, "weight {weight}");
+    assert_eq!(s.map.links()[links].unmeasured_m, 2.0f64.hypot(p.closure_view_sigma_m));
 }
 
 /// The stretch of [`stretch`] with σ 3 m, its map set to link the pose cells' choices or not
