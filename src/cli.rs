@@ -96,7 +96,7 @@ pub struct MultiDiveArgs {
 /// `bench dives`.
 #[derive(Args)]
 pub struct DivesArgs {
-    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-2; with --held-out, 101-110).
+    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-4; with --held-out, 101-110).
     #[arg(long)]
     pub seeds: Option<String>,
     /// Run the held-out seeds (README), on which no parameter was chosen.

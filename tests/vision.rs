@@ -88,35 +88,43 @@ fn the_same_frame_gives_the_same_histogram() {
     assert_eq!(BowVector::default().similarity(&a.histogram), 0.0);
 }
 
-#[test]
-fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
+/// A textured first-lap view on the first long side (the seabed here is mostly sand: ORB's corners are sparse on
+/// some frames), and the second-lap frame nearest to it in place and heading: (t µs, image file) of each.
+fn revisit_pair(front: &mut ViewFrontEnd) -> ((u64, PathBuf), (u64, PathBuf)) {
     let frames = list_frames(&dive().join("frames")).unwrap();
     let truth = truth();
     let t0 = frames[0].0;
+    let (ta, pa) = frames[10..40]
+        .iter()
+        .find(|(_, p)| front.features(&read_image(p).unwrap()).unwrap().features >= 150)
+        .expect("a textured frame");
+    let a = pose_at(&truth, *ta);
+    let (tb, pb) = frames
+        .iter()
+        .filter(|(t, _)| (t - t0) as f64 * 1e-6 > 50.0)
+        .min_by(|x, y| {
+            let d = |t: u64| {
+                let p = pose_at(&truth, t);
+                (p.0 - a.0).hypot(p.1 - a.1) + (p.2 - a.2).abs()
+            };
+            d(x.0).total_cmp(&d(y.0))
+        })
+        .unwrap();
+    let b = pose_at(&truth, *tb);
+    assert!((b.0 - a.0).hypot(b.1 - a.1) < 1.0, "the second lap passes the same place");
+    ((*ta, pa.clone()), (*tb, pb.clone()))
+}
+
+#[test]
+fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
+    let frames = list_frames(&dive().join("frames")).unwrap();
+    let (truth, t0) = (truth(), frames[0].0);
     for detector in [Detector::Sift, Detector::Orb] {
         let params = VisionParams { detector, ..Default::default() };
         let mut front = ViewFrontEnd::from_params(&params).unwrap();
-        // A textured first-lap view on the first long side (the seabed here is mostly sand: ORB's corners are
-        // sparse on some frames), and the second-lap frame nearest to it in place and heading.
-        let (ta, pa) = frames[10..40]
-            .iter()
-            .find(|(_, p)| front.features(&read_image(p).unwrap()).unwrap().features >= 150)
-            .expect("a textured frame");
-        let a = pose_at(&truth, *ta);
-        let (tb, pb) = frames
-            .iter()
-            .filter(|(t, _)| (t - t0) as f64 * 1e-6 > 50.0)
-            .min_by(|x, y| {
-                let d = |t: u64| {
-                    let p = pose_at(&truth, t);
-                    (p.0 - a.0).hypot(p.1 - a.1) + (p.2 - a.2).abs()
-                };
-                d(x.0).total_cmp(&d(y.0))
-            })
-            .unwrap();
-        let b = pose_at(&truth, *tb);
-        assert!((b.0 - a.0).hypot(b.1 - a.1) < 1.0, "the second lap passes the same place");
-        let first = front.process(*ta, 0.0, &read_image(pa).unwrap()).unwrap();
+        let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
+        let a = pose_at(&truth, ta);
+        let first = front.process(ta, 0.0, &read_image(&pa).unwrap()).unwrap();
         assert!(first.new);
         // What one template holds: at most verify_keypoints keypoints (8 B) with their compact descriptors
         // (SIFT 128 B, ORB 32 B), and its histogram twice (the template's and the inverted index's, 8 B an entry,
@@ -125,7 +133,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         let most = params.verify_keypoints * (8 + descriptor_bytes) + 1000 * 2 * 8 + 64;
         let held = front.template_bytes();
         assert!(held > 1000 && held <= most, "{detector:?}: one template holds {held} bytes (at most {most})");
-        let revisit = front.process(*tb, 60.0, &read_image(pb).unwrap()).unwrap();
+        let revisit = front.process(tb, 60.0, &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
         assert_eq!(revisit.template, first.template);
         assert!(revisit.candidates[0].2 >= params.min_inliers, "{detector:?}: verified: {revisit:?}");
@@ -244,4 +252,30 @@ fn a_replay_with_frames_recognises_places_and_counts_a_corrupt_frame() {
     assert!(s["views_recognised"].as_u64().unwrap() > 10, "second-lap views recognised: {s}");
     assert!(s["loop_closures"].as_u64().unwrap() >= 1, "{s}");
     assert!(s["frames_bad"].as_u64().unwrap() <= 1, "{s}");
+}
+
+#[test]
+fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_verify() {
+    let inliers_at = |step: u8| {
+        let params = VisionParams { verify_descriptor_step: step, ..Default::default() };
+        let mut front = ViewFrontEnd::from_params(&params).unwrap();
+        let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
+        let first = front.process(ta, 0.0, &read_image(&pa).unwrap()).unwrap();
+        let saved = front.saved_templates();
+        let bytes = saved[first.template as usize].geometry.descriptor_bytes();
+        assert!(bytes.len() >= 128 * 100, "step {step}: {} descriptor bytes kept", bytes.len());
+        let off_step = bytes.iter().filter(|&&v| v % step != 0).count();
+        let revisit = front.process(tb, 60.0, &read_image(&pb).unwrap()).unwrap();
+        assert!(!revisit.new && revisit.template == first.template, "step {step}: recognised: {revisit:?}");
+        (off_step, bytes.iter().filter(|&&v| v % 4 != 0).count(), revisit.candidates[0].2)
+    };
+    let (off_4, _, inliers_4) = inliers_at(4);
+    let (_, not_multiples_of_4, inliers_1) = inliers_at(1);
+    assert_eq!(off_4, 0, "every kept value is a multiple of the step");
+    assert!(not_multiples_of_4 > 1000, "as extracted, most values are not: {not_multiples_of_4}");
+    // Rounding both sides by 4 moves descriptor distances by far less than they differ between keypoints, so a
+    // true revisit stays verified. Which matches pass the ratio test does change a little: on this pair the steps
+    // 1, 2, 3, 4 and 8 give 31, 29, 33, 26 and 33 inliers (`bench place-recognition` measures it on whole dives).
+    let least = VisionParams::default().min_inliers.max(inliers_1 * 6 / 10);
+    assert!(inliers_4 >= least, "inliers {inliers_1} as extracted, {inliers_4} rounded to 4 (at least {least})");
 }

@@ -27,7 +27,7 @@ use crate::tools::eval;
 /// The held-out seeds (README, "Seeds: development and held out").
 pub const HELD_OUT_SEEDS: std::ops::RangeInclusive<u64> = 101..=110;
 /// The development seeds' default.
-pub const DEVELOPMENT_SEEDS: &str = "1-2";
+pub const DEVELOPMENT_SEEDS: &str = "1-4";
 /// The scenarios of the evaluation.
 pub const SCENARIOS: &str = "quay,reef,sand,pipeline-dives";
 

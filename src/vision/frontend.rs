@@ -48,7 +48,8 @@ pub struct Geometry {
 }
 
 impl Geometry {
-    fn of(descriptors: &Descriptors, keep: usize) -> Self {
+    /// The `keep` strongest keypoints, their descriptor bytes rounded to a multiple of `step` (1: as they are).
+    fn of(descriptors: &Descriptors, keep: usize, step: u8) -> Self {
         let n = descriptors.keypoints.len();
         if n == 0 || descriptors.compact.len() % n != 0 {
             return Self::default();
@@ -58,8 +59,16 @@ impl Geometry {
         order.sort_by(|&a, &b| descriptors.keypoints[b].1.total_cmp(&descriptors.keypoints[a].1).then(a.cmp(&b)));
         order.truncate(keep);
         let points = order.iter().map(|&i| descriptors.keypoints[i].0).collect();
-        let compact =
-            order.iter().flat_map(|&i| &descriptors.compact[i * bytes_per..(i + 1) * bytes_per]).copied().collect();
+        let step = u16::from(step.max(1));
+        let round = |v: u8| {
+            let nearest = (u16::from(v) + step / 2) / step * step;
+            (if nearest > 255 { nearest - step } else { nearest }) as u8
+        };
+        let compact = order
+            .iter()
+            .flat_map(|&i| &descriptors.compact[i * bytes_per..(i + 1) * bytes_per])
+            .map(|&v| round(v))
+            .collect();
         Self { points, compact, bytes_per }
     }
 
@@ -70,6 +79,11 @@ impl Geometry {
 
     fn len(&self) -> usize {
         self.points.len()
+    }
+
+    /// The compact descriptors, `bytes_per` bytes each, in the order of the keypoints.
+    pub fn descriptor_bytes(&self) -> &[u8] {
+        &self.compact
     }
 
     /// Bytes held: keypoint positions and compact descriptors.
@@ -162,12 +176,20 @@ impl ViewFrontEnd {
         self.last_view = Some((t_us, distance_m));
     }
 
+    /// The rounding of the kept descriptors: `vision.verify_descriptor_step` for SIFT; ORB's bits stay as they are.
+    fn descriptor_step(&self) -> u8 {
+        match self.params.detector {
+            Detector::Sift => self.params.verify_descriptor_step,
+            Detector::Orb => 1,
+        }
+    }
+
     /// Features, histogram and verification data of an image.
     pub fn features(&mut self, image: &Mat) -> Result<ViewFeatures, VisionError> {
         let descriptors = self.extractor.descriptors(image)?;
         Ok(ViewFeatures {
             histogram: self.vocabulary.histogram(&descriptors)?,
-            geometry: Geometry::of(&descriptors, self.params.verify_keypoints),
+            geometry: Geometry::of(&descriptors, self.params.verify_keypoints, self.descriptor_step()),
             features: descriptors.rows(),
         })
     }

@@ -116,6 +116,13 @@ pub struct VisionParams {
     pub ransac_px: f64,
     /// Keypoints kept per template for verification (the strongest).
     pub verify_keypoints: usize,
+    /// SIFT only: the kept descriptors' values are rounded to a multiple of this, in OpenCV's 0–255 units (1: as
+    /// extracted, the default). Query and template are rounded alike, so a loaded map matches as the map in memory
+    /// did. A step of 4 adds about 1.1 rms per component and makes a map file about a quarter smaller (pipeline
+    /// dive: 2.32 → about 1.75 MB per 100 experiences); place recognition's precision and recall stay as they
+    /// were, but on sparse sand fewer recognitions become loop closures (ratio 0.542 → 0.699 on sand seed 1), so
+    /// it is a choice for long dives whose map size matters, not the default.
+    pub verify_descriptor_step: u8,
     /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
     pub gate_distance_m: f64,
     /// … or this long has passed, seconds.
@@ -142,6 +149,7 @@ impl Default for VisionParams {
             ratio_test: 0.75,
             ransac_px: 5.0,
             verify_keypoints: 500,
+            verify_descriptor_step: 1,
             gate_distance_m: 0.75,
             gate_interval_s: 5.0,
         }
@@ -158,6 +166,8 @@ impl VisionParams {
         at_least_one("vision.candidates", self.candidates)?;
         let k = self.verify_keypoints;
         check("vision.verify_keypoints", k as f64, k >= 3, "must be at least 3 (a similarity needs 2 points)")?;
+        let step = self.verify_descriptor_step;
+        check("vision.verify_descriptor_step", step as f64, (1..=64).contains(&step), "must be in 1 ..= 64")?;
         positive("vision.clahe_clip_limit", self.clahe_clip_limit)?;
         positive("vision.ransac_px", self.ransac_px)?;
         for (key, v) in [
