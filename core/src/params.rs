@@ -273,8 +273,10 @@ pub struct UncertaintyParams {
     /// Growth of σ per second of a DVL gap bridged with the last body velocity (the speed error of that hold),
     /// metres per second.
     pub bridged_mps: f64,
-    /// Growth of σ per second of motion lost (a gap too long to bridge, or refused odometry): a plausible speed,
-    /// metres per second.
+    /// Growth of σ per second of motion lost (a gap too long to bridge, or refused odometry), per axis: a plausible
+    /// speed over √2 (the lost motion's direction is unknown), metres per second. The default, 0.25, is what the
+    /// lock losses of the development dives (seeds 1–2, travel at 0.26–0.44 m/s) cost dead reckoning: 0.24 m/s of
+    /// lost time, RMS per axis; a faster vehicle needs more.
     pub lost_mps: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
@@ -295,7 +297,7 @@ impl Default for UncertaintyParams {
             per_metre: 0.02,
             per_second: 0.0,
             bridged_mps: 0.1,
-            lost_mps: 0.5,
+            lost_mps: 0.25,
             max_m: 50.0,
             max_closure_sigmas: 4.0,
             yaw_base_rad: 0.02,

@@ -386,7 +386,7 @@ fn largest_error(map: &ExperienceMap, truth: &[f64]) -> f64 {
 
 #[test]
 fn a_loop_closed_after_a_lock_loss_puts_the_disagreement_in_the_lost_motion() {
-    // σ of 5 m: 10 s of motion lost at uncertainty.lost_mps = 0.5 m/s; with the default link_sigma_m (0.5 m) the
+    // σ of 5 m: 20 s of motion lost at uncertainty.lost_mps = 0.25 m/s; with the default link_sigma_m (0.5 m) the
     // lost link is as weak as about a hundred measured ones in series, against the ten of the rest of the loop.
     for (params, how) in [(bounded(97), "bounded solve"), (ExperienceMapParams::default(), "default settings")] {
         let (graph, truth) = out_and_back_across_a_lock_loss(5.0);
