@@ -101,6 +101,11 @@ pub struct DiveRun {
     /// How honest the published σ is: the fraction of (step, horizontal axis) pairs whose true error along the
     /// axis is within the step's one-sigma position uncertainty (≈ 0.68 for an honest Gaussian σ).
     pub sigma_coverage: f64,
+    /// `sigma_coverage` of the steps before the first loop closure (dead reckoning: σ grown from the start) and
+    /// from it on (NaN where there are none).
+    pub sigma_coverage_before_first_closure: f64,
+    /// See `sigma_coverage_before_first_closure`.
+    pub sigma_coverage_after_first_closure: f64,
 }
 
 /// Median and worst ratio.
@@ -120,6 +125,11 @@ pub struct RatioSummary {
     pub median_ratio_after_first_closure: f64,
     /// Mean of the dives' `sigma_coverage`.
     pub sigma_coverage: f64,
+    /// Mean of the dives' `sigma_coverage_before_first_closure` and of their `sigma_coverage_after_first_closure`
+    /// (NaNs left out).
+    pub sigma_coverage_before_first_closure: f64,
+    /// See `sigma_coverage_before_first_closure`.
+    pub sigma_coverage_after_first_closure: f64,
     /// Lock losses, and how many recovered within 30 m of travel.
     pub lock_losses: usize,
     /// See `lock_losses`.
@@ -204,9 +214,13 @@ fn first_pass_scores(dr: &[(f64, f64)], est: &[(f64, f64)], first_closure: Optio
     (floor, from_closure(est) / from_closure(dr))
 }
 
-/// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ.
-fn sigma_coverage(truth: &[TimedPose], sigmas: &[(TimedPose, f64)]) -> f64 {
-    let estimate: Vec<TimedPose> = sigmas.iter().map(|(p, _)| *p).collect();
+/// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ, over the
+/// steps at `times` (seconds; NaN where there are none).
+fn sigma_coverage(truth: &[TimedPose], sigmas: &[(TimedPose, f64)], times: impl Fn(f64) -> bool) -> f64 {
+    let estimate: Vec<TimedPose> = sigmas.iter().map(|(p, _)| *p).filter(|(t, _)| times(*t)).collect();
+    if estimate.is_empty() {
+        return f64::NAN;
+    }
     let sigma_at: std::collections::HashMap<u64, f64> = sigmas.iter().map(|((t, _), s)| (t.to_bits(), *s)).collect();
     let pairs = eval::associate(truth, &estimate, 0.05);
     let mut within = 0usize;
@@ -361,7 +375,13 @@ pub(crate) fn score_dive(
         dead_reckoning_at_experiences_m,
         first_pass_floor_ratio,
         ratio_after_first_closure,
-        sigma_coverage: sigma_coverage(truth, &steps.sigmas),
+        sigma_coverage: sigma_coverage(truth, &steps.sigmas, |_| true),
+        sigma_coverage_before_first_closure: sigma_coverage(truth, &steps.sigmas, |t| {
+            first_closure.is_none_or(|c| t < c)
+        }),
+        sigma_coverage_after_first_closure: sigma_coverage(truth, &steps.sigmas, |t| {
+            first_closure.is_some_and(|c| t >= c)
+        }),
     })
 }
 
@@ -381,6 +401,12 @@ fn median_of(values: impl Iterator<Item = f64>) -> f64 {
     median_and_worst(values.filter(|v| !v.is_nan()).collect()).0
 }
 
+/// The mean of the numbers among `values` (NaN for none).
+fn mean_of(values: impl Iterator<Item = f64>) -> f64 {
+    let numbers: Vec<f64> = values.filter(|v| !v.is_nan()).collect();
+    numbers.iter().sum::<f64>() / numbers.len() as f64
+}
+
 fn summarise(runs: &[&DiveRun]) -> RatioSummary {
     let (median, worst) = median_and_worst(runs.iter().map(|r| r.ratio).collect());
     let losses: Vec<&LockLoss> = runs.iter().flat_map(|r| &r.lock_losses).collect();
@@ -391,7 +417,9 @@ fn summarise(runs: &[&DiveRun]) -> RatioSummary {
         false_closures: runs.iter().map(|r| r.false_closures).sum(),
         median_first_pass_floor_ratio: median_of(runs.iter().map(|r| r.first_pass_floor_ratio)),
         median_ratio_after_first_closure: median_of(runs.iter().map(|r| r.ratio_after_first_closure)),
-        sigma_coverage: runs.iter().map(|r| r.sigma_coverage).sum::<f64>() / runs.len().max(1) as f64,
+        sigma_coverage: mean_of(runs.iter().map(|r| r.sigma_coverage)),
+        sigma_coverage_before_first_closure: mean_of(runs.iter().map(|r| r.sigma_coverage_before_first_closure)),
+        sigma_coverage_after_first_closure: mean_of(runs.iter().map(|r| r.sigma_coverage_after_first_closure)),
         lock_losses: losses.len(),
         recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),
     }
@@ -480,8 +508,9 @@ impl DivesResult {
         lines.extend(table(&self.runs));
         let row = |name: &str, s: &RatioSummary| {
             format!(
-                "{name:<15} {} dives: median ratio {:.3}, worst {:.3} (median first-pass floor {:.3}, after the first closure {:.3}), {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %)",
-                s.dives, s.median_ratio, s.worst_ratio, s.median_first_pass_floor_ratio, s.median_ratio_after_first_closure, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage
+                "{name:<15} {} dives: median ratio {:.3}, worst {:.3} (median first-pass floor {:.3}, after the first closure {:.3}), {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %; before the first closure {:.0} %, after it {:.0} %)",
+                s.dives, s.median_ratio, s.worst_ratio, s.median_first_pass_floor_ratio, s.median_ratio_after_first_closure, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage,
+                100.0 * s.sigma_coverage_before_first_closure, 100.0 * s.sigma_coverage_after_first_closure
             )
         };
         lines.push(row("all", &self.summary.all));
@@ -555,11 +584,15 @@ mod tests {
             first_pass_floor_ratio: 0.2,
             ratio_after_first_closure: ratio,
             sigma_coverage: 0.5,
+            sigma_coverage_before_first_closure: if recovered.is_some() { 0.9 } else { f64::NAN },
+            sigma_coverage_after_first_closure: 0.6,
         };
         let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
         let s = summarise(&runs.iter().collect::<Vec<_>>());
         assert_eq!((s.dives, s.median_ratio, s.worst_ratio), (4, 0.45, 0.9));
         assert_eq!((s.lock_losses, s.recovered_within_30m), (4, 2));
+        assert!((s.sigma_coverage_before_first_closure - 0.9).abs() < 1e-12, "a dive's NaN is left out of the mean");
+        assert!((s.sigma_coverage_after_first_closure - 0.6).abs() < 1e-12);
     }
 
     #[test]
