@@ -118,10 +118,10 @@ pub struct VisionParams {
     pub verify_keypoints: usize,
     /// SIFT only: the kept descriptors' values are rounded to a multiple of this, in OpenCV's 0–255 units (1: as
     /// extracted, the default). Query and template are rounded alike, so a loaded map matches as the map in memory
-    /// did. A step of 4 adds about 1.1 rms per component and makes a map file about a quarter smaller (pipeline
-    /// dive: 2.32 → about 1.75 MB per 100 experiences); place recognition's precision and recall stay as they
-    /// were, but on sparse sand fewer recognitions become loop closures (ratio 0.542 → 0.699 on sand seed 1), so
-    /// it is a choice for long dives whose map size matters, not the default.
+    /// did. A step of 4 adds about 1.1 rms per component and makes a map file about a quarter smaller (development
+    /// pipeline dive: 2.32 → 1.79 MB per 100 experiences). It costs the sparse scenes some of their few matches
+    /// (sand seed 1: 18 verified recognitions instead of 22, ratio 0.542 → 0.699), so it is a choice for long
+    /// dives whose map size matters, not the default.
     pub verify_descriptor_step: u8,
     /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
     pub gate_distance_m: f64,
