@@ -267,12 +267,13 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
         let off_step = bytes.iter().filter(|&&v| v % step != 0).count();
         let revisit = front.process(tb, 60.0, &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new && revisit.template == first.template, "step {step}: recognised: {revisit:?}");
-        (off_step, bytes.iter().filter(|&&v| v % 4 != 0).count(), revisit.candidates[0].2)
+        let inliers = revisit.candidates.iter().find(|c| c.0 == first.template).map_or(0, |c| c.2);
+        (off_step, bytes.iter().filter(|&&v| v % 4 != 0).count(), inliers)
     };
     let (off_4, _, inliers_4) = inliers_at(4);
     let (_, not_multiples_of_4, inliers_1) = inliers_at(1);
     assert_eq!(off_4, 0, "every kept value is a multiple of the step");
-    assert!(not_multiples_of_4 > 1000, "as extracted, most values are not: {not_multiples_of_4}");
+    assert!(not_multiples_of_4 > 1000, "as extracted, many values are not: {not_multiples_of_4}");
     // Rounding both sides by 4 moves descriptor distances by far less than they differ between keypoints, so a
     // true revisit stays verified. Which matches pass the ratio test does change a little: on this pair the steps
     // 1, 2, 3, 4 and 8 give 31, 29, 33, 26 and 33 inliers (`bench place-recognition` measures it on whole dives).
