@@ -310,6 +310,14 @@ pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Re
     score_dive(name, seed, &tlog, &truth, &summary, &output, &steps)
 }
 
+/// The poses of `published` at the instants of `reference`'s. The ratio compares Hippo 3D with dead reckoning at
+/// the same instants, those of dead reckoning's positions: Hippo 3D publishes more often (with the attitude) and
+/// also through DVL gaps, where dead reckoning has no position to compare.
+fn at_instants_of(published: &[tum::Stamped], reference: &[tum::Stamped]) -> Vec<tum::Stamped> {
+    let instants: std::collections::HashSet<u64> = reference.iter().map(|(t, _)| *t).collect();
+    published.iter().filter(|(t, _)| instants.contains(t)).copied().collect()
+}
+
 /// Scores a replay of the dive `tlog` against its `truth`, `steps` recorded by the replay's sink.
 pub(crate) fn score_dive(
     name: &str,
@@ -323,7 +331,8 @@ pub(crate) fn score_dive(
     let seconds =
         |poses: &[tum::Stamped]| -> Vec<TimedPose> { poses.iter().map(|(t, p)| (*t as f64 * 1e-6, *p)).collect() };
     let dr = eval::evaluate("dead reckoning", truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
-    let est = eval::evaluate("Hippo 3D", truth, &seconds(&output.published), 0.05, 10.0)?;
+    let published = at_instants_of(&output.published, &output.dead_reckoning);
+    let est = eval::evaluate("Hippo 3D", truth, &seconds(&published), 0.05, 10.0)?;
     let errors = &est.error_over_time;
     let false_closures = steps
         .closures_us
@@ -558,6 +567,16 @@ mod tests {
         assert_eq!(losses.len(), 1, "{losses:?}");
         let (a, b) = losses[0];
         assert!(((b - a) - 6.0).abs() < 1e-3, "{losses:?}");
+    }
+
+    #[test]
+    fn hippo3d_is_scored_at_the_instants_of_dead_reckoning() {
+        let at = |t_us: u64| (t_us, nalgebra::Isometry3::translation(t_us as f64, 0.0, 0.0));
+        // Published at 20 Hz and through a gap (0.6–1.0 s) where the DVL, and so dead reckoning, is silent.
+        let published: Vec<_> = (0..=20).map(|k| at(k * 50_000)).collect();
+        let dead_reckoning: Vec<_> = [0, 200_000, 400_000, 1_000_000].into_iter().map(at).collect();
+        let scored: Vec<u64> = at_instants_of(&published, &dead_reckoning).iter().map(|(t, _)| *t).collect();
+        assert_eq!(scored, [0, 200_000, 400_000, 1_000_000]);
     }
 
     #[test]
