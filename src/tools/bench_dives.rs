@@ -333,7 +333,9 @@ pub(crate) fn score_dive(
     let dr = eval::evaluate("dead reckoning", truth, &seconds(&output.dead_reckoning), 0.05, 10.0)?;
     let published = at_instants_of(&output.published, &output.dead_reckoning);
     let est = eval::evaluate("Hippo 3D", truth, &seconds(&published), 0.05, 10.0)?;
-    let errors = &est.error_over_time;
+    // Closures and lock losses are judged on everything published: how the estimate moved, not against DR.
+    let every = eval::evaluate("Hippo 3D", truth, &seconds(&output.published), 0.05, 10.0)?;
+    let errors = &every.error_over_time;
     let false_closures = steps
         .closures_us
         .iter()
@@ -349,7 +351,7 @@ pub(crate) fn score_dive(
         final_map_errors(truth, &steps.experiences, &dr.error_over_time);
     let first_closure = steps.closures_us.first().map(|t| *t as f64 * 1e-6);
     let (first_pass_floor_ratio, ratio_after_first_closure) =
-        first_pass_scores(&dr.error_over_time, errors, first_closure);
+        first_pass_scores(&dr.error_over_time, &est.error_over_time, first_closure);
     let start_s = truth.first().map_or(0.0, |p| p.0);
     let bytes = std::fs::read(tlog)?;
     let lock_losses = lock_losses(&bytes)
