@@ -70,7 +70,7 @@ pub struct DiveRun {
     /// See `scenario`.
     pub seed: u64,
     /// ATE RMSE of dead reckoning and of the published estimate, both at dead reckoning's instants
-    /// ([`at_instants_of`]), metres, and Hippo 3D / dead reckoning.
+    /// (`at_instants_of`), metres, and Hippo 3D / dead reckoning.
     pub dead_reckoning_ate_m: f64,
     /// See `dead_reckoning_ate_m`.
     pub hippo3d_ate_m: f64,
