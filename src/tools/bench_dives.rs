@@ -215,22 +215,30 @@ fn first_pass_scores(dr: &[(f64, f64)], est: &[(f64, f64)], first_closure: Optio
     (floor, from_closure(est) / from_closure(dr))
 }
 
-/// The fraction of (step, north or east) pairs whose true error along the axis is within the step's σ, over the
-/// steps at `times` (seconds; NaN where there are none).
-fn sigma_coverage(truth: &[TimedPose], sigmas: &[(TimedPose, f64)], times: impl Fn(f64) -> bool) -> f64 {
-    let estimate: Vec<TimedPose> = sigmas.iter().map(|(p, _)| *p).filter(|(t, _)| times(*t)).collect();
-    if estimate.is_empty() {
+/// Per step that the truth covers: its time (seconds) and how many of its north and east errors are within its σ
+/// (0, 1 or 2).
+fn sigma_hits(truth: &[TimedPose], sigmas: &[(TimedPose, f64)]) -> Vec<(f64, usize)> {
+    let estimate: Vec<TimedPose> = sigmas.iter().map(|(p, _)| *p).collect();
+    let sigma_at: std::collections::HashMap<u64, f64> = sigmas.iter().map(|((t, _), s)| (t.to_bits(), *s)).collect();
+    eval::associate(truth, &estimate, 0.05)
+        .iter()
+        .map(|((t, e), (_, g))| {
+            let sigma = sigma_at.get(&t.to_bits()).copied().unwrap_or(0.0);
+            let d = e.translation.vector - g.translation.vector;
+            (*t, [d.x, d.y].iter().filter(|v| v.abs() <= sigma).count())
+        })
+        .collect()
+}
+
+/// The fraction of (step, north or east) pairs among `hits` ([`sigma_hits`]) at `times` (seconds) whose true error
+/// along the axis is within the step's σ (NaN where there are none).
+fn sigma_coverage(hits: &[(f64, usize)], times: impl Fn(f64) -> bool) -> f64 {
+    let (steps, within) =
+        hits.iter().filter(|(t, _)| times(*t)).fold((0usize, 0usize), |(n, w), (_, h)| (n + 1, w + h));
+    if steps == 0 {
         return f64::NAN;
     }
-    let sigma_at: std::collections::HashMap<u64, f64> = sigmas.iter().map(|((t, _), s)| (t.to_bits(), *s)).collect();
-    let pairs = eval::associate(truth, &estimate, 0.05);
-    let mut within = 0usize;
-    for ((t, e), (_, g)) in &pairs {
-        let sigma = sigma_at.get(&t.to_bits()).copied().unwrap_or(0.0);
-        let d = e.translation.vector - g.translation.vector;
-        within += [d.x, d.y].iter().filter(|v| v.abs() <= sigma).count();
-    }
-    within as f64 / (2 * pairs.len()).max(1) as f64
+    within as f64 / (2 * steps) as f64
 }
 
 fn ensure_dive(scenario: &Path, seed: u64, dir: &Path) -> Result<()> {
@@ -372,6 +380,7 @@ pub(crate) fn score_dive(
             })
         })
         .collect();
+    let hits = sigma_hits(truth, &steps.sigmas);
     Ok(DiveRun {
         scenario: name.to_string(),
         seed,
@@ -387,13 +396,9 @@ pub(crate) fn score_dive(
         dead_reckoning_at_experiences_m,
         first_pass_floor_ratio,
         ratio_after_first_closure,
-        sigma_coverage: sigma_coverage(truth, &steps.sigmas, |_| true),
-        sigma_coverage_before_first_closure: sigma_coverage(truth, &steps.sigmas, |t| {
-            first_closure.is_none_or(|c| t < c)
-        }),
-        sigma_coverage_after_first_closure: sigma_coverage(truth, &steps.sigmas, |t| {
-            first_closure.is_some_and(|c| t >= c)
-        }),
+        sigma_coverage: sigma_coverage(&hits, |_| true),
+        sigma_coverage_before_first_closure: sigma_coverage(&hits, |t| first_closure.is_none_or(|c| t < c)),
+        sigma_coverage_after_first_closure: sigma_coverage(&hits, |t| first_closure.is_some_and(|c| t >= c)),
     })
 }
 
