@@ -137,6 +137,18 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
         assert_eq!(revisit.template, first.template);
         assert!(revisit.candidates[0].2 >= params.min_inliers, "{detector:?}: verified: {revisit:?}");
+        // The camera sees the seabed: the turn between the two passes is measured from the verified matches.
+        let b = pose_at(&truth, tb);
+        let turned = (b.2 - a.2 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let measured = revisit.heading_change_rad.expect("a revisit of the seabed measures the heading change");
+        // ORB's keypoints lie on the pyramid's coarser grid.
+        let within_deg: f64 = if detector == Detector::Sift { 1.5 } else { 4.0 };
+        assert!(
+            (measured - turned).abs() < within_deg.to_radians(),
+            "{detector:?}: heading change {:.2}°, truth {:.2}°",
+            measured.to_degrees(),
+            turned.to_degrees()
+        );
         // A place at least 5 m away on the other long side.
         let (tc, pc) = frames
             .iter()

@@ -181,6 +181,17 @@ pub enum MapChange {
     },
 }
 
+/// What a visit of a recognised view says of the heading ([`ExperienceMap::place_visit`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VisitHeading {
+    /// How far the heading turned over the visit, summed between its observations, radians.
+    pub turn_rad: f64,
+    /// The heading at which the template was learned, relative to the current experience, as the front end
+    /// measured it (the heading at each observation minus its measured change from the template), radians;
+    /// `None` when not measured.
+    pub current_from_learned_yaw_rad: Option<f64>,
+}
+
 /// The experience map. A deserialized map is validated ([`ExperienceMap::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "ExperienceMapState")]
@@ -503,7 +514,9 @@ impl ExperienceMap {
     /// scaled by σ_view² / (σ_view² + σ_rel²) (depth is kept when it is measured) and the body moves with it; the
     /// heading moves with the visit's heading offset from the experience, scaled by `closure_view_sigma_yaw_rad`
     /// the same way, when the two agree within `match_yaw_rad` (a downward camera recognises a place at any
-    /// heading; then only the position is fused).
+    /// heading; then only the position is fused) and the heading turned by at most `closure_view_max_turn_rad`
+    /// over the visit (`visit_turn_rad`, summed between its observations): a visit seen while turning, as at
+    /// the corner of a lap, recognises the place but not the heading it was learned at.
     ///
     /// The body is then placed relative to that experience ([`MapChange::Moved`]; a loop closure when the two were
     /// not linked). The closure's link is as certain as the recognition, not as a measured motion: it carries
@@ -516,6 +529,7 @@ impl ExperienceMap {
         &mut self,
         chosen: usize,
         current_from_middle: &Isometry3<f64>,
+        heading: VisitHeading,
         current_from_body: &Isometry3<f64>,
         t_us: u64,
         gate: ClosureGate,
@@ -543,12 +557,29 @@ impl ExperienceMap {
             offset.z = 0.0;
         }
         let position = body.translation.vector - (1.0 - w) * offset;
-        let yaw_offset =
-            wrapped_delta(yaw_of(&middle.rotation), yaw_of(&e.map_from_experience.rotation), std::f64::consts::TAU);
-        let yaw_shift = if yaw_offset.abs() <= self.params.match_yaw_rad {
-            (1.0 - keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad)) * yaw_offset
-        } else {
-            0.0
+        let anchor_yaw = yaw_of(&e.map_from_experience.rotation);
+        let yaw_shift = match heading.current_from_learned_yaw_rad {
+            // Measured: the offset is the estimate's heading error relative to the anchor, gated as a position is.
+            Some(current_from_learned) => {
+                let learned = yaw_of(&map_from_current.rotation) + current_from_learned;
+                let offset = wrapped_delta(learned, anchor_yaw, std::f64::consts::TAU);
+                let sigma = self.params.closure_image_sigma_yaw_rad;
+                let reach = gate.sigmas * gate.yaw_sigma_rad.hypot(sigma);
+                if gate.sigmas <= 0.0 || offset.abs() <= reach.min(self.params.match_yaw_rad) {
+                    (1.0 - keep(gate.yaw_sigma_rad, sigma)) * offset
+                } else {
+                    0.0
+                }
+            }
+            None => {
+                let offset = wrapped_delta(yaw_of(&middle.rotation), anchor_yaw, std::f64::consts::TAU);
+                let heading_seen = heading.turn_rad <= self.params.closure_view_max_turn_rad;
+                if heading_seen && offset.abs() <= self.params.match_yaw_rad {
+                    (1.0 - keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad)) * offset
+                } else {
+                    0.0
+                }
+            }
         };
         let fused = level_pose(position, yaw_of(&body.rotation) - yaw_shift);
         let body_in_to = e.map_from_experience.inverse() * fused;

@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError};
+use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError, VisitHeading};
 use super::params::{Params, ParamsError};
 use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
 use super::view_cells::{TemplateId, ViewActivation, ViewCells, ViewCellsError};
@@ -57,6 +57,10 @@ pub struct ViewInput {
     pub template: TemplateId,
     /// Match strength in [0, 1] (1 for the template-id benchmark).
     pub score: f64,
+    /// For a recognised template, when the front end measured it: the body's heading now minus its heading when
+    /// the template was learned, radians (a downward-looking camera's registration on the seabed).
+    #[serde(default)]
+    pub heading_change_rad: Option<f64>,
 }
 
 /// An input the core refuses.
@@ -248,6 +252,13 @@ struct ViewVisit {
     agreed: Option<usize>,
     first: Isometry3<f64>,
     last: Isometry3<f64>,
+    /// How far the heading turned between the visit's observations, summed, radians.
+    #[serde(default)]
+    turn_rad: f64,
+    /// The odometry headings at which the template was learned, as the observations that measured their heading
+    /// change put it (heading then − the change): Σ sin, Σ cos and their count.
+    #[serde(default)]
+    learned_heading: [f64; 3],
     /// Another view cell observed once since the last observation of this one, where (odometry) and whether it
     /// was new. With `experience_map.visit_outlasts_views` = 1, one observation of another view (a wrong match, as
     /// a front end makes) does not end a visit; a second one does, and the next visit starts from it.
@@ -259,17 +270,27 @@ impl ViewVisit {
     /// Follows an observation of `cell` (`is_new`: just learned) at the odometry pose `at` in the visit under way;
     /// returns the visit that this observation ended, if any.
     /// `outlasts`: whether the visit outlasts one observation of another view (else that ends it).
+    /// `heading_change_rad`: the observation's measured heading change from the template, if any.
     fn observe(
         visit: &mut Option<ViewVisit>,
         cell: usize,
         is_new: bool,
         at: Isometry3<f64>,
+        heading_change_rad: Option<f64>,
         outlasts: bool,
     ) -> Option<ViewVisit> {
+        let learned_at = |sum: &mut [f64; 3]| {
+            if let Some(change) = heading_change_rad {
+                let (s, c) = (yaw_of(&at.rotation) - change).sin_cos();
+                *sum = [sum[0] + s, sum[1] + c, sum[2] + 1.0];
+            }
+        };
         match visit {
             Some(v) if v.view_cell == cell => {
+                v.turn_rad += heading_change(&v.last, &at);
                 v.last = at;
                 v.interrupted = None;
+                learned_at(&mut v.learned_heading);
                 None
             }
             Some(v) if outlasts && v.interrupted.is_none() => {
@@ -281,9 +302,28 @@ impl ViewVisit {
                     Some((other, new, first)) if other == cell => (other, new, first),
                     _ => (cell, is_new, at),
                 };
-                visit.replace(ViewVisit { view_cell, learned, agreed: None, first, last: at, interrupted: None })
+                let turn_rad = heading_change(&first, &at);
+                let mut learned_heading = [0.0; 3];
+                learned_at(&mut learned_heading);
+                visit.replace(ViewVisit {
+                    view_cell,
+                    learned,
+                    agreed: None,
+                    first,
+                    last: at,
+                    turn_rad,
+                    learned_heading,
+                    interrupted: None,
+                })
             }
         }
+    }
+
+    /// The odometry heading at which the visit's template was learned, from the observations that measured it
+    /// (their circular mean), radians.
+    fn learned_heading(&self) -> Option<f64> {
+        let [s, c, n] = self.learned_heading;
+        (n > 0.0).then(|| s.atan2(c))
     }
 
     /// The odometry pose at the visit's middle (level).
@@ -293,6 +333,11 @@ impl ViewVisit {
         let yaw = yaw_a + 0.5 * wrapped_delta(yaw_of(&b.rotation), yaw_a, std::f64::consts::TAU);
         level_pose((a.translation.vector + b.translation.vector) / 2.0, yaw)
     }
+}
+
+/// The absolute change of heading from pose `a` to pose `b`, radians.
+fn heading_change(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    wrapped_delta(yaw_of(&b.rotation), yaw_of(&a.rotation), std::f64::consts::TAU).abs()
 }
 
 fn yes() -> bool {
@@ -451,6 +496,9 @@ impl Hippo3d {
         if !view.score.is_finite() {
             return Err(InputError::NonFinite("view score"));
         }
+        if view.heading_change_rad.is_some_and(|h| !h.is_finite()) {
+            return Err(InputError::NonFinite("view heading change"));
+        }
         if !(0.0..=1.0).contains(&view.score) {
             return Err(InputError::BadScore(view.score));
         }
@@ -546,8 +594,10 @@ impl Hippo3d {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
             let outlasts = self.params.experience_map.visit_outlasts_views > 0;
-            ended_visit = ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, outlasts)
-                .or(ended_visit);
+            let change = view.heading_change_rad;
+            ended_visit =
+                ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, change, outlasts)
+                    .or(ended_visit);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
@@ -583,7 +633,14 @@ impl Hippo3d {
             let map = self.map.as_mut().expect("the map exists once odometry has started");
             let current_from_middle = state.odom_at_experience.inverse() * visit.middle();
             let current_from_body = state.odom_at_experience.inverse() * odom_now;
-            if let Some(change) = map.place_visit(agreed, &current_from_middle, &current_from_body, input.t_us, gate) {
+            let odom_yaw_at_experience = yaw_of(&state.odom_at_experience.rotation);
+            let heading = VisitHeading {
+                turn_rad: visit.turn_rad,
+                current_from_learned_yaw_rad: visit.learned_heading().map(|yaw| yaw - odom_yaw_at_experience),
+            };
+            let placement =
+                map.place_visit(agreed, &current_from_middle, heading, &current_from_body, input.t_us, gate);
+            if let Some(change) = placement {
                 moved = true;
                 self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, true, &mut events);
             }
@@ -1174,21 +1231,21 @@ mod tests {
     #[test]
     fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
         let mut visit = None;
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5), true), None, "one wrong view");
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0), true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5), true), None);
-        let ended =
-            ViewVisit::observe(&mut visit, 4, false, at(3.0), true).expect("a second observation of another view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), None, true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), None, true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5), None, true), None, "one wrong view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0), None, true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5), None, true), None);
+        let ended = ViewVisit::observe(&mut visit, 4, false, at(3.0), None, true)
+            .expect("a second observation of another view");
         assert_eq!((ended.view_cell, ended.learned), (3, false));
         assert_eq!(ended.middle().translation.vector.x, 1.0, "from 0 m to its last observation at 2 m");
         let next = visit.as_ref().expect("the next visit");
         assert_eq!((next.view_cell, next.learned), (4, true), "it starts where view 4 was first seen, new then");
         assert_eq!((next.first.translation.vector.x, next.last.translation.vector.x), (2.5, 3.0));
         // Two different other views in a row also end it; the next visit is the latest view's.
-        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5), true), None);
-        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0), true).expect("ended");
+        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5), None, true), None);
+        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0), None, true).expect("ended");
         assert_eq!(ended.view_cell, 4);
         assert_eq!(visit.map(|v| v.view_cell), Some(9));
     }
@@ -1197,9 +1254,9 @@ mod tests {
     #[test]
     fn a_visit_that_outlasts_no_view_ends_at_the_first_other_one() {
         let mut visit = None;
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), false), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), false), None);
-        let ended = ViewVisit::observe(&mut visit, 7, true, at(1.5), false).expect("another view ends it");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), None, false), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), None, false), None);
+        let ended = ViewVisit::observe(&mut visit, 7, true, at(1.5), None, false).expect("another view ends it");
         assert_eq!((ended.view_cell, ended.middle().translation.vector.x), (3, 0.5));
         let next = visit.as_ref().expect("the next visit");
         assert_eq!((next.view_cell, next.learned, next.first.translation.vector.x), (7, true, 1.5));

@@ -199,6 +199,13 @@ pub struct ExperienceMapParams {
     pub closure_view_sigma_m: f64,
     /// The same for the heading, radians.
     pub closure_view_sigma_yaw_rad: f64,
+    /// A visit over which the heading turned by more than this (summed between its observations) is placed in
+    /// position only: its middle's heading is not the heading its template was learned at, radians.
+    pub closure_view_max_turn_rad: f64,
+    /// One-sigma error of the heading at which a recognised view's template was learned, when the front end
+    /// measured the heading change from the template (a camera that sees the seabed): the visit's heading is
+    /// fused by this instead of `closure_view_sigma_yaw_rad`, at any turn, radians.
+    pub closure_image_sigma_yaw_rad: f64,
     /// One-sigma error of the motion of a link that odometry measured, as the correction weighs links: a link
     /// across motion the DVL did not measure (a bridged or lost gap, σ u from `uncertainty.bridged_mps` and
     /// `lost_mps`) weighs link_sigma_m² / (link_sigma_m² + u²) of a measured one in position, so a loop closure
@@ -246,6 +253,8 @@ impl Default for ExperienceMapParams {
             link_pose_cell_choices: false,
             closure_view_sigma_m: 1.0,
             closure_view_sigma_yaw_rad: 0.2,
+            closure_view_max_turn_rad: 0.175,
+            closure_image_sigma_yaw_rad: 0.035,
             link_sigma_m: 0.5,
             made_position_weight: 0.02,
             max_sweeps_per_step: 50,
@@ -438,6 +447,8 @@ impl Params {
         )?;
         positive("experience_map.closure_view_sigma_m", e.closure_view_sigma_m)?;
         positive("experience_map.closure_view_sigma_yaw_rad", e.closure_view_sigma_yaw_rad)?;
+        non_negative("experience_map.closure_view_max_turn_rad", e.closure_view_max_turn_rad)?;
+        positive("experience_map.closure_image_sigma_yaw_rad", e.closure_image_sigma_yaw_rad)?;
         positive("experience_map.link_sigma_m", e.link_sigma_m)?;
         non_negative("experience_map.made_position_weight", e.made_position_weight)?;
         let c = e.view_confirmations;

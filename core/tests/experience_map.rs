@@ -205,7 +205,8 @@ fn place(s: &mut Stretch, chosen: usize, middle_x: f64) -> Option<(usize, f64, f
     let current = s.map.current_experience().map_from_experience;
     let middle = current.inverse() * level_pose(Vector3::new(middle_x, 3.0, 0.0), 0.0);
     let body = current.inverse() * level_pose(Vector3::new(middle_x + 0.5, 3.0, 0.0), 0.0);
-    match s.map.place_visit(chosen, &middle, &body, 50_000_000, s.gate)? {
+    let heading = hippo3d_core::experience_map::VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: None };
+    match s.map.place_visit(chosen, &middle, heading, &body, 50_000_000, s.gate)? {
         MapChange::Moved { to, body_in_to, sigma_m, .. } => {
             let at = s.map.experiences()[to].map_from_experience * body_in_to;
             Some((to, at.translation.vector.x, sigma_m))
@@ -246,6 +247,52 @@ fn a_visit_to_a_view_learned_moments_ago_on_the_same_path_does_not_pull_the_esti
     let (_, x, sigma) = place(&mut s, chosen, 4.0).expect("a plausible visit is placed");
     assert!(x > 4.4, "x {x:.2} m: pulled back toward the place its own odometry placed");
     assert!(sigma > 4.5, "σ {sigma:.2} m: the visit made the estimate certain of what it already knew");
+}
+
+/// Ends a visit at x = 2 m with the estimate's heading `yaw_rad` (at the middle and now) and `heading`, after the
+/// pose cells chose the run's fifth experience (learned at heading 0); returns the placed body's heading.
+fn placed_heading(yaw_rad: f64, heading: hippo3d_core::experience_map::VisitHeading) -> f64 {
+    use hippo3d_core::experience_map::MapChange;
+    let mut s = stretch(1.0, false);
+    s.gate.yaw_sigma_rad = 0.2;
+    let current = s.map.current_experience().map_from_experience;
+    let middle = current.inverse() * level_pose(Vector3::new(2.0, 3.0, 0.0), yaw_rad);
+    let body = current.inverse() * level_pose(Vector3::new(2.5, 3.0, 0.0), yaw_rad);
+    let chosen = s.run[4];
+    match s.map.place_visit(chosen, &middle, heading, &body, 50_000_000, s.gate) {
+        Some(MapChange::Moved { to, body_in_to, .. }) => {
+            yaw_of(&(s.map.experiences()[to].map_from_experience * body_in_to).rotation)
+        }
+        other => panic!("expected a move to the visited view, got {other:?}"),
+    }
+}
+
+/// A visit's heading: where the front end measured the heading change from the template, the heading error it
+/// measures is fused by the image's σ, at any turn; otherwise the middle's heading offset from where the template
+/// was learned is taken as the error (by the view's wider σ), but not over a visit seen while turning, whose
+/// middle's heading is not the one the template was learned at.
+#[test]
+fn a_visit_fuses_the_heading_it_measured_at_any_turn_and_an_unmeasured_one_only_when_straight() {
+    use hippo3d_core::experience_map::VisitHeading;
+    let p = ExperienceMapParams::default();
+    let keep = |sigma: f64, view: f64| view * view / (sigma * sigma + view * view);
+    // Straight, not measured: the heading offset (0.3 rad) is the error.
+    let straight = placed_heading(0.3, VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: None });
+    let expected = 0.3 - (1.0 - keep(0.2, p.closure_view_sigma_yaw_rad)) * 0.3;
+    assert!((straight - expected).abs() < 1e-9, "straight: heading {straight:.4} rad, expected {expected:.4}");
+    // Turning, not measured: the heading is kept.
+    let turn_rad = p.closure_view_max_turn_rad + 0.1;
+    let turning = placed_heading(0.3, VisitHeading { turn_rad, current_from_learned_yaw_rad: None });
+    assert!((turning - 0.3).abs() < 1e-9, "turning: heading {turning:.4} rad moved");
+    // Turning, measured: the template was learned, by this estimate, at 0.25 rad (the anchor says 0): that error
+    // is fused by the image's σ, whatever the visit's own heading.
+    let measured = placed_heading(0.3, VisitHeading { turn_rad, current_from_learned_yaw_rad: Some(0.25) });
+    let expected = 0.3 - (1.0 - keep(0.2, p.closure_image_sigma_yaw_rad)) * 0.25;
+    assert!((measured - expected).abs() < 1e-9, "measured: heading {measured:.4} rad, expected {expected:.4}");
+    assert!(measured < 0.07, "measured: the heading error is mostly corrected ({measured:.3} rad)");
+    // A measured error the gate finds implausible (beyond 4σ and match_yaw_rad) is not fused.
+    let wild = placed_heading(0.3, VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: Some(0.9) });
+    assert!((wild - 0.3).abs() < 1e-9, "implausible: heading {wild:.4} rad moved");
 }
 
 /// A view recognised at a look-alike place too has a run of experiences there: the pose cells' choice says which

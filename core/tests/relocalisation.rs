@@ -51,7 +51,7 @@ fn dive(
                 let first_time = !mapped_before && angle - start_rad < std::f64::consts::TAU;
                 let place = if first_time { spacings.floor() } else { spacings.round() } as u64 % places;
                 let template = stuck_template.unwrap_or(if rng.gen_bool(0.05) { 500_000 + i as u64 } else { place });
-                ViewInput { t_us, template, score: 1.0 }
+                ViewInput { t_us, template, score: 1.0, heading_change_rad: None }
             });
             Sample { odometry, view, truth }
         })

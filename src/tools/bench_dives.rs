@@ -309,11 +309,33 @@ fn path_between(truth: &[TimedPose], t0: f64, t1: f64) -> f64 {
         .sum()
 }
 
-/// Replays one dive and scores it.
+/// `params` with the companion's camera (`vision.camera_pitch_down_deg`, `camera_hfov_deg`) set to the camera of
+/// the scenario file `scenario` (its `[camera]` `pitch_down_deg` and `hfov_deg`), as a pilot configures the
+/// companion for the vehicle's camera. Where the scenario is silent, `params` stay (the defaults are the
+/// simulator's camera).
+pub fn for_scenario_camera(params: &ProgramParams, scenario: &Path) -> Result<ProgramParams> {
+    let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
+    let table: toml::Table = text.parse().with_context(|| format!("parsing {}", scenario.display()))?;
+    let mut params = params.clone();
+    let camera = table.get("camera").and_then(|c| c.as_table());
+    let degrees =
+        |key: &str| camera.and_then(|c| c.get(key)).and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)));
+    if let Some(pitch) = degrees("pitch_down_deg") {
+        params.vision.camera_pitch_down_deg = pitch;
+    }
+    if let Some(hfov) = degrees("hfov_deg") {
+        params.vision.camera_hfov_deg = hfov;
+    }
+    params.vision.validate().with_context(|| format!("the camera of {}", scenario.display()))?;
+    Ok(params)
+}
+
+/// Replays one dive (with the companion configured for the camera of its `scenario.toml`) and scores it.
 pub fn run_dive(params: &ProgramParams, name: &str, seed: u64, dir: &Path) -> Result<DiveRun> {
     let tlog = dir.join("dive.tlog");
     let options = ReplayOptions { frames: Some(dir.join("frames")), ..Default::default() };
     let mut steps = DiveSteps::default();
+    let params = &for_scenario_camera(params, &dir.join("scenario.toml"))?;
     let (summary, output) = replay::replay(&tlog, params, &options, &mut steps)?;
     let truth = tum::read_tum(&dir.join("truth.tum"))?;
     score_dive(name, seed, &tlog, &truth, &summary, &output, &steps)

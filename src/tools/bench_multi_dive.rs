@@ -14,7 +14,7 @@ use serde::Serialize;
 use crate::config::ProgramParams;
 use crate::io::tum::{self, Stamped, TimedPose};
 use crate::replay::{self, MapOptions, ReplayOptions};
-use crate::tools::bench_dives::{ensure_dive_from, median_and_worst};
+use crate::tools::bench_dives::{ensure_dive_from, for_scenario_camera, median_and_worst};
 use crate::tools::eval;
 
 /// The sites: scenario, and the waypoint dive 2 starts at.
@@ -122,6 +122,8 @@ pub fn run_site(
     let second_dir = dives.join(format!("{name}-seed{second_seed}-world{seed}-from{start}"));
     ensure_dive_from(&scenario, seed, None, &first_dir)?;
     ensure_dive_from(&scenario, second_seed, Some((seed, start)), &second_dir)?;
+    // Both dives are of one site, with one vehicle and camera.
+    let params = &for_scenario_camera(params, &first_dir.join("scenario.toml"))?;
     let map: PathBuf = first_dir.join("map.h3m");
     let with =
         |maps: MapOptions, dir: &Path| ReplayOptions { frames: Some(dir.join("frames")), maps, ..Default::default() };

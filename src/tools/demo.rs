@@ -97,6 +97,7 @@ pub fn run(params: &ProgramParams, scenario: &Path, out: &Path) -> Result<DemoRe
     let log = DiveLog::create(&mcap, &params.log).with_context(|| format!("creating {}", mcap.display()))?;
     let mut sink = (ReplayOutputs::new(None, Some(log), Some(bar)), DiveSteps::default());
     let options = ReplayOptions { frames: Some(dive.join("frames")), ..Default::default() };
+    let params = &bench_dives::for_scenario_camera(params, &dive.join("scenario.toml"))?;
     let (summary, output) = replay::replay(&dive.join("dive.tlog"), params, &options, &mut sink)?;
     // The bench's row for this dive (`hippo3d bench dives`): the same scores as the evaluation's.
     let name = scenario.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());

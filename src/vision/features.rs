@@ -19,6 +19,8 @@ pub struct Descriptors {
     /// Compact descriptors for geometric verification, row-major: SIFT as bytes (128 per keypoint), ORB packed
     /// (32 bytes per keypoint).
     pub compact: Vec<u8>,
+    /// Width and height of the preprocessed image, pixels.
+    pub image_size_px: [u32; 2],
 }
 
 impl Descriptors {
@@ -97,8 +99,9 @@ impl FeatureExtractor {
         let mut raw = Mat::default();
         self.feature2d.detect_and_compute(&grey, &opencv::core::no_array(), &mut keypoints, &mut raw, false)?;
         let len = self.detector.descriptor_len();
+        let image_size_px = [grey.cols().max(0) as u32, grey.rows().max(0) as u32];
         if raw.rows() == 0 {
-            return Ok(Descriptors { len, ..Default::default() });
+            return Ok(Descriptors { len, image_size_px, ..Default::default() });
         }
         let keypoints = keypoints.iter().map(|k| ([k.pt().x, k.pt().y], k.response())).collect();
         let compact = match self.detector {
@@ -119,7 +122,7 @@ impl FeatureExtractor {
                 bits
             }
         };
-        Ok(Descriptors { len, data, keypoints, compact })
+        Ok(Descriptors { len, data, keypoints, compact, image_size_px })
     }
 }
 

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::bow::{BowVector, TemplateStore};
 use super::features::{Descriptors, FeatureExtractor};
+use super::seabed::SeabedCamera;
 use super::vocabulary::Vocabulary;
 use super::{Detector, VisionError, VisionParams};
 use crate::core::ViewInput;
@@ -28,12 +29,20 @@ pub struct ViewObservation {
     pub candidates: Vec<(u64, f32, u32)>,
     /// Features found.
     pub features: usize,
+    /// For a recognised template: the body's heading now minus when the template was taken, measured on the
+    /// seabed plane from the verified matches ([`SeabedCamera`]), radians; `None` when not measured.
+    pub heading_change_rad: Option<f64>,
 }
 
 impl ViewObservation {
     /// The core's input.
     pub fn view_input(&self) -> ViewInput {
-        ViewInput { t_us: self.t_us, template: self.template, score: self.score }
+        ViewInput {
+            t_us: self.t_us,
+            template: self.template,
+            score: self.score,
+            heading_change_rad: self.heading_change_rad,
+        }
     }
 }
 
@@ -112,6 +121,8 @@ pub struct ViewFeatures {
     pub geometry: Geometry,
     /// Features found.
     pub features: usize,
+    /// Width and height of the preprocessed image, pixels.
+    pub image_size_px: [u32; 2],
 }
 
 /// Gating, features, histogram, matching and verification.
@@ -122,7 +133,15 @@ pub struct ViewFrontEnd {
     store: TemplateStore,
     geometry: Vec<Geometry>,
     matcher: BFMatcher,
+    seabed: Option<SeabedCamera>,
     last_view: Option<(u64, f64)>,
+}
+
+/// What verification found between a query and a template: RANSAC inliers of one 2-D similarity, and the
+/// inlier pairs (query point, template point), pixels.
+struct Verified {
+    inliers: u32,
+    pairs: Vec<([f32; 2], [f32; 2])>,
 }
 
 impl ViewFrontEnd {
@@ -147,6 +166,7 @@ impl ViewFrontEnd {
             store: TemplateStore::new(vocabulary.len()),
             geometry: Vec::new(),
             matcher: BFMatcher::new(norm, false)?,
+            seabed: SeabedCamera::from_params(params),
             vocabulary,
             params: params.clone(),
             last_view: None,
@@ -191,6 +211,7 @@ impl ViewFrontEnd {
             histogram: self.vocabulary.histogram(&descriptors)?,
             geometry: Geometry::of(&descriptors, self.params.verify_keypoints, self.descriptor_step()),
             features: descriptors.rows(),
+            image_size_px: descriptors.image_size_px,
         })
     }
 
@@ -214,30 +235,31 @@ impl ViewFrontEnd {
         Ok(mat)
     }
 
-    /// RANSAC inliers of the ratio-tested matches between two images under one 2-D similarity transform.
-    fn inliers(&self, query: &Geometry, template: &Geometry) -> Result<u32, VisionError> {
+    /// RANSAC inliers of the ratio-tested matches between two images under one 2-D similarity transform, with the
+    /// inlier pairs.
+    fn verify(&self, query: &Geometry, template: &Geometry) -> Result<Verified, VisionError> {
+        let none = Verified { inliers: 0, pairs: Vec::new() };
         if query.len() < 3 || template.len() < 3 {
-            return Ok(0);
+            return Ok(none);
         }
         let (q, t) = (self.descriptor_mat(query)?, self.descriptor_mat(template)?);
         let mut knn = Vector::<Vector<DMatch>>::new();
         self.matcher.knn_train_match(&q, &t, &mut knn, 2, &opencv::core::no_array(), false)?;
-        let (mut from, mut to) = (Vector::<Point2f>::new(), Vector::<Point2f>::new());
+        let mut pairs = Vec::new();
         for pair in knn.iter() {
             if pair.len() < 2 {
                 continue;
             }
             let (a, b) = (pair.get(0)?, pair.get(1)?);
             if (a.distance as f64) < self.params.ratio_test * b.distance as f64 {
-                let p = query.points[a.query_idx as usize];
-                let r = template.points[a.train_idx as usize];
-                from.push(Point2f::new(p[0], p[1]));
-                to.push(Point2f::new(r[0], r[1]));
+                pairs.push((query.points[a.query_idx as usize], template.points[a.train_idx as usize]));
             }
         }
-        if from.len() < 3 {
-            return Ok(0);
+        if pairs.len() < 3 {
+            return Ok(none);
         }
+        let from: Vector<Point2f> = pairs.iter().map(|(p, _)| Point2f::new(p[0], p[1])).collect();
+        let to: Vector<Point2f> = pairs.iter().map(|(_, r)| Point2f::new(r[0], r[1])).collect();
         let mut mask = Mat::default();
         let model = opencv::calib3d::estimate_affine_partial_2d(
             &from,
@@ -250,9 +272,11 @@ impl ViewFrontEnd {
             10,
         )?;
         if model.empty() {
-            return Ok(0);
+            return Ok(none);
         }
-        Ok(opencv::core::count_non_zero(&mask)? as u32)
+        let keep = mask.data_typed::<u8>()?;
+        let pairs: Vec<_> = pairs.into_iter().zip(keep).filter(|(_, &k)| k != 0).map(|(p, _)| p).collect();
+        Ok(Verified { inliers: pairs.len() as u32, pairs })
     }
 
     /// Matching alone, for features already made: candidates by similarity through the inverted index, then (with
@@ -260,28 +284,49 @@ impl ViewFrontEnd {
     pub fn match_view(&mut self, t_us: u64, view: ViewFeatures) -> Result<ViewObservation, VisionError> {
         let found = self.store.query(&view.histogram, self.params.candidates);
         let mut candidates = Vec::with_capacity(found.len());
-        let mut best: Option<(u32, f32, u32)> = None;
+        let mut best: Option<(u32, f32, Verified)> = None;
         for (id, similarity) in found {
             let mut inliers = 0;
             if self.params.verify && similarity as f64 >= self.params.candidate_threshold {
-                inliers = self.inliers(&view.geometry, &self.geometry[id as usize])?;
-                if inliers >= self.params.min_inliers && best.is_none_or(|(_, _, n)| inliers > n) {
-                    best = Some((id, similarity, inliers));
+                let verified = self.verify(&view.geometry, &self.geometry[id as usize])?;
+                inliers = verified.inliers;
+                if inliers >= self.params.min_inliers && best.as_ref().is_none_or(|(_, _, v)| inliers > v.inliers) {
+                    best = Some((id, similarity, verified));
                 }
             } else if !self.params.verify && similarity as f64 >= self.params.match_threshold && best.is_none() {
-                best = Some((id, similarity, 0));
+                best = Some((id, similarity, Verified { inliers: 0, pairs: Vec::new() }));
             }
             candidates.push((id as u64, similarity, inliers));
         }
         let features = view.features;
         Ok(match best {
-            Some((id, score, _)) => {
-                ViewObservation { t_us, template: id as u64, score: score as f64, new: false, candidates, features }
+            Some((id, score, verified)) => {
+                let heading_change_rad =
+                    self.seabed.as_ref().and_then(|c| c.heading_change(&verified.pairs, view.image_size_px));
+                let template = id as u64;
+                ViewObservation {
+                    t_us,
+                    template,
+                    score: score as f64,
+                    new: false,
+                    candidates,
+                    features,
+                    heading_change_rad,
+                }
             }
             None => {
                 let id = self.store.insert(t_us, view.histogram);
                 self.geometry.push(view.geometry);
-                ViewObservation { t_us, template: id as u64, score: 1.0, new: true, candidates, features }
+                let template = id as u64;
+                ViewObservation {
+                    t_us,
+                    template,
+                    score: 1.0,
+                    new: true,
+                    candidates,
+                    features,
+                    heading_change_rad: None,
+                }
             }
         })
     }

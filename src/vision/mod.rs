@@ -10,6 +10,7 @@
 pub mod bow;
 pub mod features;
 pub mod frontend;
+pub mod seabed;
 pub mod vocabulary;
 
 use serde::{Deserialize, Serialize};
@@ -123,6 +124,19 @@ pub struct VisionParams {
     /// (sand seed 1: 18 verified recognitions instead of 22, ratio 0.542 → 0.699), so it is a choice for long
     /// dives whose map size matters, not the default.
     pub verify_descriptor_step: u8,
+    /// Horizontal field of view of the camera's images, degrees.
+    pub camera_hfov_deg: f64,
+    /// The camera's mounting pitch below the body's forward axis, degrees (90: straight down).
+    pub camera_pitch_down_deg: f64,
+    /// Measure the change of heading between a recognised view and its template on the seabed plane
+    /// ([`seabed::SeabedCamera`]): the map then fuses the heading a recognition measures, not the assumption that
+    /// a place is passed at the heading it was learned at.
+    pub heading_from_seabed: bool,
+    /// … only when the camera is pitched down at least this much (less sees walls and water ahead), degrees.
+    pub seabed_min_pitch_deg: f64,
+    /// … and when one rotation carries the matched points onto the template's on the plane within this RMS
+    /// residual, relative to their RMS spread (matches that agree on no turn).
+    pub seabed_max_residual: f64,
     /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
     pub gate_distance_m: f64,
     /// … or this long has passed, seconds.
@@ -150,6 +164,11 @@ impl Default for VisionParams {
             ransac_px: 5.0,
             verify_keypoints: 500,
             verify_descriptor_step: 1,
+            camera_hfov_deg: 80.0,
+            camera_pitch_down_deg: 35.0,
+            heading_from_seabed: true,
+            seabed_min_pitch_deg: 30.0,
+            seabed_max_residual: 0.1,
             gate_distance_m: 0.75,
             gate_interval_s: 5.0,
         }
@@ -170,6 +189,15 @@ impl VisionParams {
         check("vision.verify_descriptor_step", step as f64, (1..=64).contains(&step), "must be in 1 ..= 64")?;
         positive("vision.clahe_clip_limit", self.clahe_clip_limit)?;
         positive("vision.ransac_px", self.ransac_px)?;
+        let hfov = self.camera_hfov_deg;
+        check("vision.camera_hfov_deg", hfov, hfov > 1.0 && hfov < 179.0, "must be between 1° and 179°")?;
+        for (key, v) in [
+            ("vision.camera_pitch_down_deg", self.camera_pitch_down_deg),
+            ("vision.seabed_min_pitch_deg", self.seabed_min_pitch_deg),
+        ] {
+            check(key, v, (-90.0..=90.0).contains(&v), "must be in [-90, 90] degrees")?;
+        }
+        positive("vision.seabed_max_residual", self.seabed_max_residual)?;
         for (key, v) in [
             ("vision.match_threshold", self.match_threshold),
             ("vision.candidate_threshold", self.candidate_threshold),

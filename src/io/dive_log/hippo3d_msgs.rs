@@ -60,6 +60,12 @@ pub struct View {
     /// The best candidates, best similarity first.
     #[prost(message, repeated, tag = "5")]
     pub candidates: Vec<Candidate>,
+    /// For a recognised template: the heading change from it was measured on the seabed.
+    #[prost(bool, tag = "6")]
+    pub heading_measured: bool,
+    /// … and what it was: the body's heading now minus when the template was learned, degrees.
+    #[prost(double, tag = "7")]
+    pub heading_change_deg: f64,
 }
 
 /// A template weighed for a view.
@@ -184,6 +190,8 @@ pub fn descriptor_set() -> &'static [u8] {
                         field("new_template", 3, Type::Bool, None),
                         field("features", 4, Type::Uint32, None),
                         repeated(field("candidates", 5, Type::Message, Some(".hippo3d.Candidate"))),
+                        field("heading_measured", 6, Type::Bool, None),
+                        field("heading_change_deg", 7, Type::Double, None),
                     ],
                 ),
                 message(

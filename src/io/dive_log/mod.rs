@@ -695,6 +695,8 @@ impl DiveLog {
                 .iter()
                 .map(|&(template, similarity, inliers)| Candidate { template, similarity, inliers })
                 .collect(),
+            heading_measured: view.heading_change_rad.is_some(),
+            heading_change_deg: view.heading_change_rad.map_or(0.0, f64::to_degrees),
         };
         self.topics.view.log(view.t_us, &message);
         if self.views % self.params.camera_every == 0 && !jpeg.is_empty() && self.topics.camera.wanted() {
