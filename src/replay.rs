@@ -486,7 +486,7 @@ pub fn replay(
                     continue;
                 }
             };
-            let view = front.process(*frame_us, companion.distance_m(), &image)?;
+            let view = front.process(*frame_us, companion.distance_m(), companion.altitude_m(*frame_us), &image)?;
             vision_s += started.elapsed().as_secs_f64();
             summary.frames_processed += 1;
             summary.views_recognised += usize::from(!view.new);

@@ -116,6 +116,33 @@ struct CameraCounters {
     bad: AtomicUsize,
 }
 
+/// What the vision thread reads of the odometry: the distance along the path (its gate) and the altitude above
+/// the seabed (its registrations), f64 bits (NaN: no altitude).
+#[derive(Debug)]
+struct VisionOdometry {
+    distance_m: AtomicU64,
+    altitude_m: AtomicU64,
+}
+
+impl VisionOdometry {
+    fn new() -> Self {
+        Self { distance_m: AtomicU64::new(0f64.to_bits()), altitude_m: AtomicU64::new(f64::NAN.to_bits()) }
+    }
+
+    fn store(&self, distance_m: f64, altitude_m: Option<f64>) {
+        self.distance_m.store(distance_m.to_bits(), Ordering::Relaxed);
+        self.altitude_m.store(altitude_m.unwrap_or(f64::NAN).to_bits(), Ordering::Relaxed);
+    }
+
+    fn distance_m(&self) -> f64 {
+        f64::from_bits(self.distance_m.load(Ordering::Relaxed))
+    }
+
+    fn altitude_m(&self) -> Option<f64> {
+        Some(f64::from_bits(self.altitude_m.load(Ordering::Relaxed))).filter(|a| a.is_finite())
+    }
+}
+
 /// The camera and vision threads: the camera thread reads frames and stamps them on arrival; the vision thread
 /// looks at the newest one when the gate lets it through. A frame arriving while vision is busy is dropped.
 #[allow(clippy::too_many_arguments)]
@@ -124,7 +151,7 @@ fn spawn_vision(
     mut front: ViewFrontEnd,
     log_images: Option<LogParams>,
     clock: Clock,
-    distance_m: Arc<AtomicU64>,
+    odometry: Arc<VisionOdometry>,
     stop: Arc<AtomicBool>,
     tx: mpsc::Sender<VisionMessage>,
     counters: Arc<CameraCounters>,
@@ -166,11 +193,11 @@ fn spawn_vision(
         let mut processed = 0usize;
         while !stop.load(Ordering::Relaxed) {
             let Ok((t_us, image)) = frame_rx.recv_timeout(Duration::from_millis(100)) else { continue };
-            let distance = f64::from_bits(distance_m.load(Ordering::Relaxed));
+            let distance = odometry.distance_m();
             if !front.due(t_us, distance) {
                 continue;
             }
-            match front.process(t_us, distance, &image) {
+            match front.process(t_us, distance, odometry.altitude_m(), &image) {
                 Ok(view) => {
                     let templates = front.templates();
                     // The dive log keeps every Nth looked-at frame: encode only those.
@@ -221,7 +248,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
         drop(dvl_tx);
     }
     let (vision_tx, mut vision_rx) = mpsc::channel::<VisionMessage>(16);
-    let distance_m = Arc::new(AtomicU64::new(0f64.to_bits()));
+    let vision_odometry = Arc::new(VisionOdometry::new());
     let stop_threads = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(CameraCounters::default());
     let mut vision_open = options.camera.is_some();
@@ -241,7 +268,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
             front,
             log_images,
             clock,
-            distance_m.clone(),
+            vision_odometry.clone(),
             stop_threads.clone(),
             vision_tx,
             counters.clone(),
@@ -316,8 +343,9 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                 None => vision_open = false,
             },
             _ = ticker.tick() => {
-                companion.tick(clock.now_us());
-                distance_m.store(companion.distance_m().to_bits(), Ordering::Relaxed);
+                let now_us = clock.now_us();
+                companion.tick(now_us);
+                vision_odometry.store(companion.distance_m(), companion.altitude_m(now_us));
             }
             _ = &mut stop => break,
             _ = sleep_until(deadline) => break,

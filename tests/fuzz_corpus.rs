@@ -256,7 +256,14 @@ fn write_map_file_seeds() {
     for i in 0..300u64 {
         let t_us = 1_000_000 + i * 100_000;
         if i % 5 == 0 {
-            slam.add_view(ViewInput { t_us, template: (i / 5) % 12, score: 1.0, heading_change_rad: None }).unwrap();
+            slam.add_view(ViewInput {
+                t_us,
+                template: (i / 5) % 12,
+                score: 1.0,
+                heading_change_rad: None,
+                offset_from_template_m: None,
+            })
+            .unwrap();
         }
         let input = OdometryInput {
             t_us,

@@ -124,7 +124,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         let mut front = ViewFrontEnd::from_params(&params).unwrap();
         let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
         let a = pose_at(&truth, ta);
-        let first = front.process(ta, 0.0, &read_image(&pa).unwrap()).unwrap();
+        let first = front.process(ta, 0.0, None, &read_image(&pa).unwrap()).unwrap();
         assert!(first.new);
         // What one template holds: at most verify_keypoints keypoints (8 B) with their compact descriptors
         // (SIFT 128 B, ORB 32 B), and its histogram twice (the template's and the inverted index's, 8 B an entry,
@@ -133,7 +133,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         let most = params.verify_keypoints * (8 + descriptor_bytes) + 1000 * 2 * 8 + 64;
         let held = front.template_bytes();
         assert!(held > 1000 && held <= most, "{detector:?}: one template holds {held} bytes (at most {most})");
-        let revisit = front.process(tb, 60.0, &read_image(&pb).unwrap()).unwrap();
+        let revisit = front.process(tb, 60.0, None, &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
         assert_eq!(revisit.template, first.template);
         assert!(revisit.candidates[0].2 >= params.min_inliers, "{detector:?}: verified: {revisit:?}");
@@ -157,7 +157,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
                 (p.0 - a.0).hypot(p.1 - a.1) > 5.0 && (t - t0) as f64 * 1e-6 < 50.0
             })
             .unwrap();
-        let far = front.process(*tc, 10.0, &read_image(pc).unwrap()).unwrap();
+        let far = front.process(*tc, 10.0, None, &read_image(pc).unwrap()).unwrap();
         assert!(far.new || far.template != first.template, "{detector:?}: a far place is not the first: {far:?}");
     }
 }
@@ -272,12 +272,12 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
         let params = VisionParams { verify_descriptor_step: step, ..Default::default() };
         let mut front = ViewFrontEnd::from_params(&params).unwrap();
         let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
-        let first = front.process(ta, 0.0, &read_image(&pa).unwrap()).unwrap();
+        let first = front.process(ta, 0.0, None, &read_image(&pa).unwrap()).unwrap();
         let saved = front.saved_templates();
         let bytes = saved[first.template as usize].geometry.descriptor_bytes();
         assert!(bytes.len() >= 128 * 100, "step {step}: {} descriptor bytes kept", bytes.len());
         let off_step = bytes.iter().filter(|&&v| v % step != 0).count();
-        let revisit = front.process(tb, 60.0, &read_image(&pb).unwrap()).unwrap();
+        let revisit = front.process(tb, 60.0, None, &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new && revisit.template == first.template, "step {step}: recognised: {revisit:?}");
         let inliers = revisit.candidates.iter().find(|c| c.0 == first.template).map_or(0, |c| c.2);
         (off_step, bytes.iter().filter(|&&v| v % 4 != 0).count(), inliers)

@@ -181,15 +181,20 @@ pub enum MapChange {
     },
 }
 
-/// What a visit of a recognised view says of the heading ([`ExperienceMap::place_visit`]).
+/// What a visit of a recognised view measured of where and at what heading its template was learned
+/// ([`ExperienceMap::place_visit`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VisitHeading {
+pub struct VisitGeometry {
     /// How far the heading turned over the visit, summed between its observations, radians.
     pub turn_rad: f64,
     /// The heading at which the template was learned, relative to the current experience, as the front end
     /// measured it (the heading at each observation minus its measured change from the template), radians;
     /// `None` when not measured.
     pub current_from_learned_yaw_rad: Option<f64>,
+    /// The visit's `current_from_middle` is where the template was learned as the front end measured it (each
+    /// observation's offset from the template), not the visit's middle: it is fused by
+    /// `closure_image_sigma_m`, not `closure_view_sigma_m`.
+    pub position_measured: bool,
 }
 
 /// The experience map. A deserialized map is validated ([`ExperienceMap::validate`]).
@@ -529,7 +534,7 @@ impl ExperienceMap {
         &mut self,
         chosen: usize,
         current_from_middle: &Isometry3<f64>,
-        heading: VisitHeading,
+        geometry: VisitGeometry,
         current_from_body: &Isometry3<f64>,
         t_us: u64,
         gate: ClosureGate,
@@ -551,14 +556,19 @@ impl ExperienceMap {
         };
         let e = &self.experiences[anchor];
         let relative_m = if e.t_us >= gate.chain_start_us { (gate.sigma_m - e.sigma_m).max(0.0) } else { gate.sigma_m };
-        let w = keep(relative_m, self.params.closure_view_sigma_m);
+        let view_sigma_m = if geometry.position_measured {
+            self.params.closure_image_sigma_m
+        } else {
+            self.params.closure_view_sigma_m
+        };
+        let w = keep(relative_m, view_sigma_m);
         let mut offset = middle.translation.vector - e.map_from_experience.translation.vector;
         if gate.depth_measured {
             offset.z = 0.0;
         }
         let position = body.translation.vector - (1.0 - w) * offset;
         let anchor_yaw = yaw_of(&e.map_from_experience.rotation);
-        let yaw_shift = match heading.current_from_learned_yaw_rad {
+        let yaw_shift = match geometry.current_from_learned_yaw_rad {
             // Measured: the offset is the estimate's heading error relative to the anchor, gated as a position is.
             Some(current_from_learned) => {
                 let learned = yaw_of(&map_from_current.rotation) + current_from_learned;
@@ -573,7 +583,7 @@ impl ExperienceMap {
             }
             None => {
                 let offset = wrapped_delta(yaw_of(&middle.rotation), anchor_yaw, std::f64::consts::TAU);
-                let heading_seen = heading.turn_rad <= self.params.closure_view_max_turn_rad;
+                let heading_seen = geometry.turn_rad <= self.params.closure_view_max_turn_rad;
                 if heading_seen && offset.abs() <= self.params.match_yaw_rad {
                     (1.0 - keep(gate.yaw_sigma_rad, self.params.closure_view_sigma_yaw_rad)) * offset
                 } else {
@@ -589,7 +599,7 @@ impl ExperienceMap {
             None
         } else {
             // The link is as certain as the recognition: the view places the body only to σ_view of the anchor.
-            let unmeasured_m = gate.unmeasured_m.hypot(self.params.closure_view_sigma_m);
+            let unmeasured_m = gate.unmeasured_m.hypot(view_sigma_m);
             Some(self.close_loop(from, anchor, current_from_body * body_in_to.inverse(), t_us, unmeasured_m))
         };
         self.current = anchor;

@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError, VisitHeading};
+use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError, VisitGeometry};
 use super::params::{Params, ParamsError};
 use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
 use super::view_cells::{TemplateId, ViewActivation, ViewCells, ViewCellsError};
@@ -61,6 +61,10 @@ pub struct ViewInput {
     /// the template was learned, radians (a downward-looking camera's registration on the seabed).
     #[serde(default)]
     pub heading_change_rad: Option<f64>,
+    /// … and, when measured with it, where the body is from where it was when the template was learned, in the
+    /// level body frame then (forward, starboard), metres.
+    #[serde(default)]
+    pub offset_from_template_m: Option<[f64; 2]>,
 }
 
 /// An input the core refuses.
@@ -259,6 +263,10 @@ struct ViewVisit {
     /// change put it (heading then − the change): Σ sin, Σ cos and their count.
     #[serde(default)]
     learned_heading: [f64; 3],
+    /// The odometry positions (north, east) at which the template was learned, as the observations that measured
+    /// their offset from it put them: Σ north, Σ east and their count.
+    #[serde(default)]
+    learned_position: [f64; 3],
     /// Another view cell observed once since the last observation of this one, where (odometry) and whether it
     /// was new. With `experience_map.visit_outlasts_views` = 1, one observation of another view (a wrong match, as
     /// a front end makes) does not end a visit; a second one does, and the next visit starts from it.
@@ -270,19 +278,22 @@ impl ViewVisit {
     /// Follows an observation of `cell` (`is_new`: just learned) at the odometry pose `at` in the visit under way;
     /// returns the visit that this observation ended, if any.
     /// `outlasts`: whether the visit outlasts one observation of another view (else that ends it).
-    /// `heading_change_rad`: the observation's measured heading change from the template, if any.
+    /// `measured`: the observation's measured heading change from the template and offset from it, if any
+    /// ([`ViewInput`]).
     fn observe(
         visit: &mut Option<ViewVisit>,
         cell: usize,
         is_new: bool,
         at: Isometry3<f64>,
-        heading_change_rad: Option<f64>,
+        measured: (Option<f64>, Option<[f64; 2]>),
         outlasts: bool,
     ) -> Option<ViewVisit> {
-        let learned_at = |sum: &mut [f64; 3]| {
-            if let Some(change) = heading_change_rad {
-                let (s, c) = (yaw_of(&at.rotation) - change).sin_cos();
-                *sum = [sum[0] + s, sum[1] + c, sum[2] + 1.0];
+        let learned_at = |heading: &mut [f64; 3], position: &mut [f64; 3]| {
+            let Some((yaw, place)) = learned_place(&at, measured) else { return };
+            let (s, c) = yaw.sin_cos();
+            *heading = [heading[0] + s, heading[1] + c, heading[2] + 1.0];
+            if let Some([north, east]) = place {
+                *position = [position[0] + north, position[1] + east, position[2] + 1.0];
             }
         };
         match visit {
@@ -290,7 +301,7 @@ impl ViewVisit {
                 v.turn_rad += heading_change(&v.last, &at);
                 v.last = at;
                 v.interrupted = None;
-                learned_at(&mut v.learned_heading);
+                learned_at(&mut v.learned_heading, &mut v.learned_position);
                 None
             }
             Some(v) if outlasts && v.interrupted.is_none() => {
@@ -303,8 +314,8 @@ impl ViewVisit {
                     _ => (cell, is_new, at),
                 };
                 let turn_rad = heading_change(&first, &at);
-                let mut learned_heading = [0.0; 3];
-                learned_at(&mut learned_heading);
+                let (mut learned_heading, mut learned_position) = ([0.0; 3], [0.0; 3]);
+                learned_at(&mut learned_heading, &mut learned_position);
                 visit.replace(ViewVisit {
                     view_cell,
                     learned,
@@ -313,6 +324,7 @@ impl ViewVisit {
                     last: at,
                     turn_rad,
                     learned_heading,
+                    learned_position,
                     interrupted: None,
                 })
             }
@@ -326,12 +338,44 @@ impl ViewVisit {
         (n > 0.0).then(|| s.atan2(c))
     }
 
+    /// The odometry position (north, east) at which the visit's template was learned, from the observations that
+    /// measured it (their mean), metres.
+    fn learned_position(&self) -> Option<[f64; 2]> {
+        let [n, e, k] = self.learned_position;
+        (k > 0.0).then(|| [n / k, e / k])
+    }
+
     /// The odometry pose at the visit's middle (level).
     fn middle(&self) -> Isometry3<f64> {
         let (a, b) = (&self.first, &self.last);
         let yaw_a = yaw_of(&a.rotation);
         let yaw = yaw_a + 0.5 * wrapped_delta(yaw_of(&b.rotation), yaw_a, std::f64::consts::TAU);
         level_pose((a.translation.vector + b.translation.vector) / 2.0, yaw)
+    }
+}
+
+/// Where and at what heading a template was learned, in the odometry frame, as an observation at odometry pose
+/// `at` measured it (`measured`: its heading change from the template, radians, and its offset from it in the
+/// level body frame then, forward and starboard, metres, [`ViewInput`]): the heading (radians) and, with the
+/// offset, the position (north, east, metres).
+fn learned_place(at: &Isometry3<f64>, measured: (Option<f64>, Option<[f64; 2]>)) -> Option<(f64, Option<[f64; 2]>)> {
+    let yaw = yaw_of(&at.rotation) - measured.0?;
+    let (s, c) = yaw.sin_cos();
+    // The body then was `offset` behind the body now, in its own heading's frame.
+    let place = measured.1.map(|[forward, right]| {
+        [at.translation.vector.x - (c * forward - s * right), at.translation.vector.y - (s * forward + c * right)]
+    });
+    Some((yaw, place))
+}
+
+/// Where, in odometry, the template of `view` seen at odometry pose `odom_now` was learned, as its registration
+/// measured it (at the depth now), or else the odometry position now, metres.
+fn recognised_at(odom_now: &Isometry3<f64>, view: &ViewInput) -> Vector3<f64> {
+    let now = odom_now.translation.vector;
+    let measured = (view.heading_change_rad, view.offset_from_template_m);
+    match learned_place(odom_now, measured) {
+        Some((_, Some([north, east]))) => Vector3::new(north, east, now.z),
+        _ => now,
     }
 }
 
@@ -367,15 +411,22 @@ struct Recognition {
 impl Recognition {
     /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view made before
     /// `made_before_us` (after a DVL gap, the experiences made since it began were placed from the displaced
-    /// estimate: they would only confirm it).
-    fn of(map: &ExperienceMap, view_cell: usize, state: &OdometryState, made_before_us: u64) -> Option<Self> {
+    /// estimate: they would only confirm it). `at`: where, in odometry, the view's template was learned, as the
+    /// registration on the seabed measured it, or else the odometry position now.
+    fn of(
+        map: &ExperienceMap,
+        view_cell: usize,
+        at: Vector3<f64>,
+        state: &OdometryState,
+        made_before_us: u64,
+    ) -> Option<Self> {
         let offsets: Vec<(usize, Vector3<f64>)> = map
             .experiences_of_view(view_cell)
             .iter()
             .filter(|&&id| map.experiences()[id].t_us < made_before_us)
-            .map(|&id| (id, map.experiences()[id].map_from_experience.translation.vector - state.position))
+            .map(|&id| (id, map.experiences()[id].map_from_experience.translation.vector - at))
             .collect();
-        (!offsets.is_empty()).then_some(Self { view_cell, path_m: state.path_m, at: state.position, offsets })
+        (!offsets.is_empty()).then_some(Self { view_cell, path_m: state.path_m, at, offsets })
     }
 }
 
@@ -499,6 +550,9 @@ impl Hippo3d {
         if view.heading_change_rad.is_some_and(|h| !h.is_finite()) {
             return Err(InputError::NonFinite("view heading change"));
         }
+        if view.offset_from_template_m.is_some_and(|o| !o.iter().all(|v| v.is_finite())) {
+            return Err(InputError::NonFinite("view offset from its template"));
+        }
         if !(0.0..=1.0).contains(&view.score) {
             return Err(InputError::BadScore(view.score));
         }
@@ -594,14 +648,14 @@ impl Hippo3d {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
             let outlasts = self.params.experience_map.visit_outlasts_views > 0;
-            let change = view.heading_change_rad;
+            let measured = (view.heading_change_rad, view.offset_from_template_m);
             ended_visit =
-                ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, change, outlasts)
+                ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, measured, outlasts)
                     .or(ended_visit);
             if activation.is_new {
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
-                recognised.push(activation.cell);
+                recognised.push((activation.cell, recognised_at(&odom_now, &view)));
             }
             let streak = match self.view_streak {
                 Some((cell, n)) if cell == activation.cell => n + 1,
@@ -631,15 +685,21 @@ impl Hippo3d {
         if let Some((visit, agreed)) = ended_visit.filter(|v| !v.learned).and_then(|v| v.agreed.map(|a| (v, a))) {
             let gate = self.closure_gate(&state, input);
             let map = self.map.as_mut().expect("the map exists once odometry has started");
-            let current_from_middle = state.odom_at_experience.inverse() * visit.middle();
+            // Where the template was learned: as the registrations measured it, or else the visit's middle.
+            let middle = visit.middle();
+            let learned = visit.learned_position().map(|[north, east]| {
+                level_pose(Vector3::new(north, east, middle.translation.vector.z), yaw_of(&middle.rotation))
+            });
+            let current_from_middle = state.odom_at_experience.inverse() * learned.unwrap_or(middle);
             let current_from_body = state.odom_at_experience.inverse() * odom_now;
             let odom_yaw_at_experience = yaw_of(&state.odom_at_experience.rotation);
-            let heading = VisitHeading {
+            let geometry = VisitGeometry {
                 turn_rad: visit.turn_rad,
                 current_from_learned_yaw_rad: visit.learned_heading().map(|yaw| yaw - odom_yaw_at_experience),
+                position_measured: learned.is_some(),
             };
             let placement =
-                map.place_visit(agreed, &current_from_middle, heading, &current_from_body, input.t_us, gate);
+                map.place_visit(agreed, &current_from_middle, geometry, &current_from_body, input.t_us, gate);
             if let Some(change) = placement {
                 moved = true;
                 self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, true, &mut events);
@@ -742,15 +802,15 @@ impl Hippo3d {
         &mut self,
         state: &mut OdometryState,
         input: &OdometryInput,
-        recognised: &[usize],
+        recognised: &[(usize, Vector3<f64>)],
         gate: ClosureGate,
         events: &mut Vec<MapEvent>,
     ) {
         let r = self.params.relocalisation.clone();
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         let mut added = false;
-        for &cell in recognised {
-            if let Some(recognition) = Recognition::of(map, cell, state, state.unverified_since_us) {
+        for &(cell, at) in recognised {
+            if let Some(recognition) = Recognition::of(map, cell, at, state, state.unverified_since_us) {
                 self.reanchor.recognitions.push(recognition);
                 added = true;
             }
@@ -923,7 +983,8 @@ impl Hippo3d {
         for view in views.iter().filter(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let Some(cell) = self.view_cells.cell_of(view.template) else { continue };
-            if let Some(recognition) = Recognition::of(map, cell, &state, u64::MAX) {
+            let at = recognised_at(&level_pose(state.position, yaw_of(&input.ned_from_body)), view);
+            if let Some(recognition) = Recognition::of(map, cell, at, &state, u64::MAX) {
                 search.recognitions.push(recognition);
                 added = true;
             }
@@ -1215,6 +1276,28 @@ mod tests {
         level_pose(Vector3::new(x_m, 0.0, 0.0), 0.0)
     }
 
+    /// A registration's turn and offset put the place its template was learned behind the body, in the heading
+    /// the body had then.
+    #[test]
+    fn a_registration_places_where_its_template_was_learned() {
+        // Learned at (2, 1) heading east (90°); now 1 m on and 0.5 m to starboard (south) of it, heading 100°.
+        let now = level_pose(Vector3::new(1.5, 2.0, 3.0), 100f64.to_radians());
+        let view = ViewInput {
+            t_us: 0,
+            template: 0,
+            score: 1.0,
+            heading_change_rad: Some(10f64.to_radians()),
+            offset_from_template_m: Some([1.0, 0.5]),
+        };
+        let at = recognised_at(&now, &view);
+        assert!((at - Vector3::new(2.0, 1.0, 3.0)).norm() < 1e-12, "learned at {at:?}");
+        let (yaw, _) = learned_place(&now, (view.heading_change_rad, view.offset_from_template_m)).unwrap();
+        assert!((yaw - 90f64.to_radians()).abs() < 1e-12);
+        // Without a registration, the recognition is where the body is.
+        let unmeasured = ViewInput { heading_change_rad: None, offset_from_template_m: None, ..view };
+        assert_eq!(recognised_at(&now, &unmeasured), now.translation.vector);
+    }
+
     /// A fix confirms the estimate only within the spread of its recognitions (at least the σ floor).
     #[test]
     fn a_fix_confirms_the_estimate_only_within_the_spread_of_its_recognitions() {
@@ -1231,12 +1314,12 @@ mod tests {
     #[test]
     fn a_visit_outlasts_one_wrong_view_and_ends_at_a_second() {
         let mut visit = None;
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), None, true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), None, true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5), None, true), None, "one wrong view");
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0), None, true), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5), None, true), None);
-        let ended = ViewVisit::observe(&mut visit, 4, false, at(3.0), None, true)
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), (None, None), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), (None, None), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 7, false, at(1.5), (None, None), true), None, "one wrong view");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(2.0), (None, None), true), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 4, true, at(2.5), (None, None), true), None);
+        let ended = ViewVisit::observe(&mut visit, 4, false, at(3.0), (None, None), true)
             .expect("a second observation of another view");
         assert_eq!((ended.view_cell, ended.learned), (3, false));
         assert_eq!(ended.middle().translation.vector.x, 1.0, "from 0 m to its last observation at 2 m");
@@ -1244,8 +1327,8 @@ mod tests {
         assert_eq!((next.view_cell, next.learned), (4, true), "it starts where view 4 was first seen, new then");
         assert_eq!((next.first.translation.vector.x, next.last.translation.vector.x), (2.5, 3.0));
         // Two different other views in a row also end it; the next visit is the latest view's.
-        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5), None, true), None);
-        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0), None, true).expect("ended");
+        assert_eq!(ViewVisit::observe(&mut visit, 8, false, at(3.5), (None, None), true), None);
+        let ended = ViewVisit::observe(&mut visit, 9, false, at(4.0), (None, None), true).expect("ended");
         assert_eq!(ended.view_cell, 4);
         assert_eq!(visit.map(|v| v.view_cell), Some(9));
     }
@@ -1254,9 +1337,10 @@ mod tests {
     #[test]
     fn a_visit_that_outlasts_no_view_ends_at_the_first_other_one() {
         let mut visit = None;
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), None, false), None);
-        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), None, false), None);
-        let ended = ViewVisit::observe(&mut visit, 7, true, at(1.5), None, false).expect("another view ends it");
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(0.0), (None, None), false), None);
+        assert_eq!(ViewVisit::observe(&mut visit, 3, false, at(1.0), (None, None), false), None);
+        let ended =
+            ViewVisit::observe(&mut visit, 7, true, at(1.5), (None, None), false).expect("another view ends it");
         assert_eq!((ended.view_cell, ended.middle().translation.vector.x), (3, 0.5));
         let next = visit.as_ref().expect("the next visit");
         assert_eq!((next.view_cell, next.learned, next.first.translation.vector.x), (7, true, 1.5));

@@ -206,6 +206,11 @@ pub struct ExperienceMapParams {
     /// measured the heading change from the template (a camera that sees the seabed): the visit's heading is
     /// fused by this instead of `closure_view_sigma_yaw_rad`, at any turn, radians.
     pub closure_image_sigma_yaw_rad: f64,
+    /// One-sigma error of where a recognised view's template was learned when the front end measured the offset
+    /// from it (registration on the seabed, with the altitude): the visit is placed there by this instead of its
+    /// middle by `closure_view_sigma_m`, and its loop closure's link weighs as one across this much unmeasured
+    /// motion, metres.
+    pub closure_image_sigma_m: f64,
     /// One-sigma error of the motion of a link that odometry measured, as the correction weighs links: a link
     /// across motion the DVL did not measure (a bridged or lost gap, σ u from `uncertainty.bridged_mps` and
     /// `lost_mps`) weighs link_sigma_m² / (link_sigma_m² + u²) of a measured one in position, so a loop closure
@@ -255,6 +260,7 @@ impl Default for ExperienceMapParams {
             closure_view_sigma_yaw_rad: 0.2,
             closure_view_max_turn_rad: 0.175,
             closure_image_sigma_yaw_rad: 0.035,
+            closure_image_sigma_m: 0.3,
             link_sigma_m: 0.5,
             made_position_weight: 0.02,
             max_sweeps_per_step: 50,
@@ -449,6 +455,7 @@ impl Params {
         positive("experience_map.closure_view_sigma_yaw_rad", e.closure_view_sigma_yaw_rad)?;
         non_negative("experience_map.closure_view_max_turn_rad", e.closure_view_max_turn_rad)?;
         positive("experience_map.closure_image_sigma_yaw_rad", e.closure_image_sigma_yaw_rad)?;
+        positive("experience_map.closure_image_sigma_m", e.closure_image_sigma_m)?;
         positive("experience_map.link_sigma_m", e.link_sigma_m)?;
         non_negative("experience_map.made_position_weight", e.made_position_weight)?;
         let c = e.view_confirmations;

@@ -201,18 +201,54 @@ fn stretch(sigma_m: f64, same_path: bool) -> Stretch {
 /// Ends a visit whose middle the estimate puts at (`middle_x`, 3 m) and the body 0.5 m further on x, after the
 /// pose cells chose experience `chosen`; returns the experience the body is placed at, its x (metres) and its σ.
 fn place(s: &mut Stretch, chosen: usize, middle_x: f64) -> Option<(usize, f64, f64)> {
+    let unmeasured = hippo3d_core::experience_map::VisitGeometry {
+        turn_rad: 0.0,
+        current_from_learned_yaw_rad: None,
+        position_measured: false,
+    };
+    place_with(s, chosen, middle_x, unmeasured)
+}
+
+/// [`place`] with what the visit measured (`geometry`).
+fn place_with(
+    s: &mut Stretch,
+    chosen: usize,
+    middle_x: f64,
+    geometry: hippo3d_core::experience_map::VisitGeometry,
+) -> Option<(usize, f64, f64)> {
     use hippo3d_core::experience_map::MapChange;
     let current = s.map.current_experience().map_from_experience;
     let middle = current.inverse() * level_pose(Vector3::new(middle_x, 3.0, 0.0), 0.0);
     let body = current.inverse() * level_pose(Vector3::new(middle_x + 0.5, 3.0, 0.0), 0.0);
-    let heading = hippo3d_core::experience_map::VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: None };
-    match s.map.place_visit(chosen, &middle, heading, &body, 50_000_000, s.gate)? {
+    match s.map.place_visit(chosen, &middle, geometry, &body, 50_000_000, s.gate)? {
         MapChange::Moved { to, body_in_to, sigma_m, .. } => {
             let at = s.map.experiences()[to].map_from_experience * body_in_to;
             Some((to, at.translation.vector.x, sigma_m))
         }
         other => panic!("expected a move to the visited view, got {other:?}"),
     }
+}
+
+/// Where the front end measured the offset from the template (registration on the seabed), the visit's
+/// `current_from_middle` is where the template was learned, known to `closure_image_sigma_m` rather than the
+/// middle's `closure_view_sigma_m`: an uncertain estimate is moved almost all the way, and made about as certain.
+#[test]
+fn a_visit_that_measured_its_offset_from_the_template_is_placed_by_the_images_sigma() {
+    let p = ExperienceMapParams::default();
+    let measured = hippo3d_core::experience_map::VisitGeometry {
+        turn_rad: 0.0,
+        current_from_learned_yaw_rad: None,
+        position_measured: true,
+    };
+    let mut uncertain = stretch(3.0, false);
+    let chosen = uncertain.run[5];
+    let (to, x, sigma) = place_with(&mut uncertain, chosen, 2.0, measured).expect("a plausible visit is placed");
+    assert_eq!(to, uncertain.run[0]);
+    let v2 = p.closure_image_sigma_m.powi(2);
+    let w = v2 / (v2 + 3.0f64.powi(2));
+    assert!((x - (2.5 - 2.0 * (1.0 - w))).abs() < 1e-6, "measured: body x {x:.3} m");
+    assert!(x < 0.6, "measured: moved almost onto where the template was learned (x {x:.2} m)");
+    assert!(sigma < 1.1 * p.closure_image_sigma_m, "measured: σ {sigma:.2} m, about the image's");
 }
 
 /// A template is recognised around where it was learned, not anywhere along the stretch it stayed the newest
@@ -251,7 +287,7 @@ fn a_visit_to_a_view_learned_moments_ago_on_the_same_path_does_not_pull_the_esti
 
 /// Ends a visit at x = 2 m with the estimate's heading `yaw_rad` (at the middle and now) and `heading`, after the
 /// pose cells chose the run's fifth experience (learned at heading 0); returns the placed body's heading.
-fn placed_heading(yaw_rad: f64, heading: hippo3d_core::experience_map::VisitHeading) -> f64 {
+fn placed_heading(yaw_rad: f64, heading: hippo3d_core::experience_map::VisitGeometry) -> f64 {
     use hippo3d_core::experience_map::MapChange;
     let mut s = stretch(1.0, false);
     s.gate.yaw_sigma_rad = 0.2;
@@ -273,25 +309,35 @@ fn placed_heading(yaw_rad: f64, heading: hippo3d_core::experience_map::VisitHead
 /// middle's heading is not the one the template was learned at.
 #[test]
 fn a_visit_fuses_the_heading_it_measured_at_any_turn_and_an_unmeasured_one_only_when_straight() {
-    use hippo3d_core::experience_map::VisitHeading;
+    use hippo3d_core::experience_map::VisitGeometry;
     let p = ExperienceMapParams::default();
     let keep = |sigma: f64, view: f64| view * view / (sigma * sigma + view * view);
     // Straight, not measured: the heading offset (0.3 rad) is the error.
-    let straight = placed_heading(0.3, VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: None });
+    let straight = placed_heading(
+        0.3,
+        VisitGeometry { turn_rad: 0.0, current_from_learned_yaw_rad: None, position_measured: false },
+    );
     let expected = 0.3 - (1.0 - keep(0.2, p.closure_view_sigma_yaw_rad)) * 0.3;
     assert!((straight - expected).abs() < 1e-9, "straight: heading {straight:.4} rad, expected {expected:.4}");
     // Turning, not measured: the heading is kept.
     let turn_rad = p.closure_view_max_turn_rad + 0.1;
-    let turning = placed_heading(0.3, VisitHeading { turn_rad, current_from_learned_yaw_rad: None });
+    let turning =
+        placed_heading(0.3, VisitGeometry { turn_rad, current_from_learned_yaw_rad: None, position_measured: false });
     assert!((turning - 0.3).abs() < 1e-9, "turning: heading {turning:.4} rad moved");
     // Turning, measured: the template was learned, by this estimate, at 0.25 rad (the anchor says 0): that error
     // is fused by the image's σ, whatever the visit's own heading.
-    let measured = placed_heading(0.3, VisitHeading { turn_rad, current_from_learned_yaw_rad: Some(0.25) });
+    let measured = placed_heading(
+        0.3,
+        VisitGeometry { turn_rad, current_from_learned_yaw_rad: Some(0.25), position_measured: false },
+    );
     let expected = 0.3 - (1.0 - keep(0.2, p.closure_image_sigma_yaw_rad)) * 0.25;
     assert!((measured - expected).abs() < 1e-9, "measured: heading {measured:.4} rad, expected {expected:.4}");
     assert!(measured < 0.07, "measured: the heading error is mostly corrected ({measured:.3} rad)");
     // A measured error the gate finds implausible (beyond 4σ and match_yaw_rad) is not fused.
-    let wild = placed_heading(0.3, VisitHeading { turn_rad: 0.0, current_from_learned_yaw_rad: Some(0.9) });
+    let wild = placed_heading(
+        0.3,
+        VisitGeometry { turn_rad: 0.0, current_from_learned_yaw_rad: Some(0.9), position_measured: false },
+    );
     assert!((wild - 0.3).abs() < 1e-9, "implausible: heading {wild:.4} rad moved");
 }
 

@@ -28,6 +28,21 @@ fn dive(
     stuck_template: Option<u64>,
     mapped_before: bool,
 ) -> Vec<Sample> {
+    dive_measured(seed, start_rad, laps, t0_us, stuck_template, mapped_before, false)
+}
+
+/// [`dive`], and with `measured` each recognised view on a mapped site carries what a registration on the seabed
+/// measures: the turn from where its template was learned (where dive 1 first reached the place) and the offset
+/// from it, exactly.
+fn dive_measured(
+    seed: u64,
+    start_rad: f64,
+    laps: f64,
+    t0_us: u64,
+    stuck_template: Option<u64>,
+    mapped_before: bool,
+    measured: bool,
+) -> Vec<Sample> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (radius, speed, dt) = (6.0, 0.4, 0.1);
     let rate = speed / radius;
@@ -51,7 +66,17 @@ fn dive(
                 let first_time = !mapped_before && angle - start_rad < std::f64::consts::TAU;
                 let place = if first_time { spacings.floor() } else { spacings.round() } as u64 % places;
                 let template = stuck_template.unwrap_or(if rng.gen_bool(0.05) { 500_000 + i as u64 } else { place });
-                ViewInput { t_us, template, score: 1.0, heading_change_rad: None }
+                let (mut heading_change_rad, mut offset_from_template_m) = (None, None);
+                if measured && mapped_before && template == place {
+                    let learned = place as f64 / places as f64 * std::f64::consts::TAU;
+                    let at = Vector3::new(radius * learned.sin(), radius * (1.0 - learned.cos()), 0.0);
+                    let d = truth - at;
+                    let (s, c) = learned.sin_cos();
+                    let turn = (angle - learned + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
+                    heading_change_rad = Some(turn - std::f64::consts::PI);
+                    offset_from_template_m = Some([c * d.x + s * d.y, -s * d.x + c * d.y]);
+                }
+                ViewInput { t_us, template, score: 1.0, heading_change_rad, offset_from_template_m }
             });
             Sample { odometry, view, truth }
         })
@@ -83,11 +108,19 @@ fn mapped_site() -> Hippo3d {
 
 #[test]
 fn a_dive_starting_elsewhere_on_the_site_is_found_on_the_map_and_stays_on_it() {
+    found_and_kept(false);
+    // With what a registration on the seabed measures, the recognitions are placed where their templates were
+    // learned (here the recognitions are symmetric about those places, so that both are about the map's own error).
+    found_and_kept(true);
+}
+
+/// Dive 2 on dive 1's map, its views measured or not.
+fn found_and_kept(measured: bool) {
     let mut slam = mapped_site();
     assert!(slam.seeking_fix());
     let experiences_before = slam.experience_map().unwrap().experiences().len();
     // Dive 2 starts a quarter of the circle away, an hour later.
-    let samples = dive(2, std::f64::consts::FRAC_PI_2, 1.5, 4_600_000_000, None, true);
+    let samples = dive_measured(2, std::f64::consts::FRAC_PI_2, 1.5, 4_600_000_000, None, true, measured);
     let outputs = run(&mut slam, &samples);
     let found = outputs
         .iter()
@@ -107,7 +140,7 @@ fn a_dive_starting_elsewhere_on_the_site_is_found_on_the_map_and_stays_on_it() {
         .collect();
     let worst = errors.iter().cloned().fold(0.0, f64::max);
     let mean = errors.iter().sum::<f64>() / errors.len() as f64;
-    eprintln!("found after {path_m:.1} m of path; on the map: mean error {mean:.2} m, worst {worst:.2} m");
+    eprintln!("measured {measured}: found after {path_m:.1} m of path; on the map: mean error {mean:.2} m, worst {worst:.2} m");
     assert!(mean < 0.6 && worst < 1.5, "error on the map: mean {mean:.2} m, worst {worst:.2} m");
     assert!(slam.experience_map().unwrap().experiences().len() >= experiences_before);
     assert!(!slam.seeking_fix());

@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::dialects::ardupilotmega::{MavMessage, MavSensorOrientation};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +21,8 @@ pub struct InputParams {
     pub max_attitude_age_s: f64,
     /// A depth older than this is not used, seconds.
     pub max_depth_age_s: f64,
+    /// An altitude (DISTANCE_SENSOR looking down) older than this is not used, seconds.
+    pub max_altitude_age_s: f64,
     /// DVL deltas with a confidence below this are refused, percent.
     pub min_dvl_confidence: f64,
     /// Speeds above this are refused as absurd, metres per second.
@@ -84,6 +86,7 @@ impl Default for InputParams {
             water_density_kgpm3: 1025.0,
             max_attitude_age_s: 0.5,
             max_depth_age_s: 1.0,
+            max_altitude_age_s: 2.0,
             min_dvl_confidence: 0.0,
             max_speed_mps: 5.0,
             max_dvl_gap_bridge_s: 5.0,
@@ -102,6 +105,7 @@ impl InputParams {
         positive("inputs.water_density_kgpm3", self.water_density_kgpm3)?;
         positive("inputs.max_attitude_age_s", self.max_attitude_age_s)?;
         positive("inputs.max_depth_age_s", self.max_depth_age_s)?;
+        positive("inputs.max_altitude_age_s", self.max_altitude_age_s)?;
         positive("inputs.max_speed_mps", self.max_speed_mps)?;
         positive("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s)?;
         positive("inputs.auto_depth_span_hpa", self.auto_depth_span_hpa)?;
@@ -117,6 +121,8 @@ pub struct InputFuser {
     params: InputParams,
     attitude: Option<(u64, UnitQuaternion<f64>)>,
     depth: Option<(u64, f64)>,
+    /// The last altitude above the seabed (a downward DISTANCE_SENSOR), metres.
+    altitude: Option<(u64, f64)>,
     last_odometry_us: Option<u64>,
     /// The last DVL body velocity, m/s.
     last_velocity_body: Option<Vector3<f64>>,
@@ -142,6 +148,7 @@ impl InputFuser {
             params,
             attitude: None,
             depth: None,
+            altitude: None,
             last_odometry_us: None,
             last_velocity_body: None,
             pressures: [None; 3],
@@ -154,6 +161,12 @@ impl InputFuser {
     fn reject(&mut self, reason: &'static str) -> Option<OdometryInput> {
         *self.rejected.entry(reason).or_default() += 1;
         None
+    }
+
+    /// The altitude above the seabed at `t_us` (the last downward DISTANCE_SENSOR reading within its range, at
+    /// most `max_altitude_age_s` old), metres.
+    pub fn altitude_m(&self, t_us: u64) -> Option<f64> {
+        self.altitude.filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_altitude_age_s).map(|(_, a)| a)
     }
 
     /// Takes one message received at `t_us`; returns an odometry sample when a DVL delta completes one.
@@ -176,6 +189,14 @@ impl InputFuser {
                 }
                 let q = nalgebra::Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
                 self.attitude = Some((t_us, UnitQuaternion::from_quaternion(q)));
+                None
+            }
+            MavMessage::DISTANCE_SENSOR(d) => {
+                // A downward rangefinder (an altimeter, or the DVL's own range) reading within its range.
+                let down = d.orientation == MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270;
+                if down && d.current_distance >= d.min_distance && d.current_distance <= d.max_distance {
+                    self.altitude = Some((t_us, f64::from(d.current_distance) / 100.0));
+                }
                 None
             }
             MavMessage::SCALED_PRESSURE(p) => self.on_pressure(t_us, 0, p.press_abs),
@@ -329,5 +350,46 @@ impl InputFuser {
     /// The latest attitude and its time, µs.
     pub fn latest_attitude(&self) -> Option<(u64, UnitQuaternion<f64>)> {
         self.attitude
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::ardupilotmega::{MavDistanceSensor, DISTANCE_SENSOR_DATA};
+
+    use super::*;
+
+    fn rangefinder(cm: u16, orientation: MavSensorOrientation) -> MavMessage {
+        MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+            time_boot_ms: 0,
+            min_distance: 20,
+            max_distance: 5000,
+            current_distance: cm,
+            mavtype: MavDistanceSensor::MAV_DISTANCE_SENSOR_ULTRASOUND,
+            id: 0,
+            orientation,
+            covariance: 0,
+            horizontal_fov: 0.0,
+            vertical_fov: 0.0,
+            quaternion: [0.0; 4],
+            signal_quality: 0,
+        })
+    }
+
+    #[test]
+    fn the_altitude_is_a_fresh_downward_rangefinder_reading_within_its_range() {
+        let mut fuser = InputFuser::new(InputParams::default());
+        assert_eq!(fuser.altitude_m(0), None);
+        let down = MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270;
+        assert_eq!(fuser.on_message(1_000_000, &rangefinder(250, down)), None);
+        assert_eq!(fuser.altitude_m(1_500_000), Some(2.5));
+        // A sonar looking ahead, and a reading outside the sensor's range (no echo), are not the altitude.
+        fuser.on_message(1_600_000, &rangefinder(120, MavSensorOrientation::MAV_SENSOR_ROTATION_NONE));
+        fuser.on_message(1_700_000, &rangefinder(5, down));
+        fuser.on_message(1_800_000, &rangefinder(6000, down));
+        assert_eq!(fuser.altitude_m(1_900_000), Some(2.5));
+        // Past max_altitude_age_s it is not used.
+        let stale_us = 1_000_000 + (InputParams::default().max_altitude_age_s * 1e6) as u64 + 1;
+        assert_eq!(fuser.altitude_m(stale_us), None);
     }
 }

@@ -361,6 +361,9 @@ impl Companion {
                 self.dvl_heard = true;
                 self.fuse(t_us, message);
             }
+            // The altitude, from the autopilot's rangefinder (its DVL driver's, or an altimeter's).
+            MavMessage::DISTANCE_SENSOR(_) if self.is_autopilot(from) => self.fuse(t_us, message),
+            MavMessage::DISTANCE_SENSOR(_) => self.ignore(message, from),
             _ => {}
         }
     }
@@ -549,6 +552,11 @@ impl Companion {
     /// Distance travelled by dead reckoning since the start, metres (for view gating).
     pub fn distance_m(&self) -> f64 {
         self.distance_m
+    }
+
+    /// The altitude above the seabed at `t_us`, when a downward rangefinder gives a fresh one, metres.
+    pub fn altitude_m(&self, t_us: u64) -> Option<f64> {
+        self.fuser.altitude_m(t_us)
     }
 
     /// The current reset counter.

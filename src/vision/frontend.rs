@@ -32,6 +32,9 @@ pub struct ViewObservation {
     /// For a recognised template: the body's heading now minus when the template was taken, measured on the
     /// seabed plane from the verified matches ([`SeabedCamera`]), radians; `None` when not measured.
     pub heading_change_rad: Option<f64>,
+    /// … and, with the altitude, where the camera is from where the template was taken, in the level body frame
+    /// then (forward, starboard), metres.
+    pub offset_from_template_m: Option<[f64; 2]>,
 }
 
 impl ViewObservation {
@@ -42,6 +45,7 @@ impl ViewObservation {
             template: self.template,
             score: self.score,
             heading_change_rad: self.heading_change_rad,
+            offset_from_template_m: self.offset_from_template_m,
         }
     }
 }
@@ -123,6 +127,8 @@ pub struct ViewFeatures {
     pub features: usize,
     /// Width and height of the preprocessed image, pixels.
     pub image_size_px: [u32; 2],
+    /// The altitude above the seabed when the image was taken, metres, if known.
+    pub altitude_m: Option<f64>,
 }
 
 /// Gating, features, histogram, matching and verification.
@@ -212,12 +218,19 @@ impl ViewFrontEnd {
             geometry: Geometry::of(&descriptors, self.params.verify_keypoints, self.descriptor_step()),
             features: descriptors.rows(),
             image_size_px: descriptors.image_size_px,
+            altitude_m: None,
         })
     }
 
-    /// Looks at an image: a recognised template, or a new one.
-    pub fn process(&mut self, t_us: u64, distance_m: f64, image: &Mat) -> Result<ViewObservation, VisionError> {
-        let features = self.features(image)?;
+    /// Looks at an image taken `altitude_m` above the seabed (if known): a recognised template, or a new one.
+    pub fn process(
+        &mut self,
+        t_us: u64,
+        distance_m: f64,
+        altitude_m: Option<f64>,
+        image: &Mat,
+    ) -> Result<ViewObservation, VisionError> {
+        let features = ViewFeatures { altitude_m, ..self.features(image)? };
         self.mark_processed(t_us, distance_m);
         self.match_view(t_us, features)
     }
@@ -301,8 +314,11 @@ impl ViewFrontEnd {
         let features = view.features;
         Ok(match best {
             Some((id, score, verified)) => {
-                let heading_change_rad =
-                    self.seabed.as_ref().and_then(|c| c.heading_change(&verified.pairs, view.image_size_px));
+                let seabed = self.seabed.as_ref();
+                let registration =
+                    seabed.and_then(|c| c.register(&verified.pairs, view.image_size_px, view.altitude_m));
+                let heading_change_rad = registration.map(|r| r.heading_change_rad);
+                let offset_from_template_m = registration.and_then(|r| r.offset_m);
                 let template = id as u64;
                 ViewObservation {
                     t_us,
@@ -312,6 +328,7 @@ impl ViewFrontEnd {
                     candidates,
                     features,
                     heading_change_rad,
+                    offset_from_template_m,
                 }
             }
             None => {
@@ -326,6 +343,7 @@ impl ViewFrontEnd {
                     candidates,
                     features,
                     heading_change_rad: None,
+                    offset_from_template_m: None,
                 }
             }
         })

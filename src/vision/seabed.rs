@@ -20,6 +20,25 @@ pub struct SeabedCamera {
     max_residual: f64,
 }
 
+/// What a registration on the seabed measured ([`SeabedCamera::register`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeabedRegistration {
+    /// The body's heading at the query minus at the template, radians.
+    pub heading_change_rad: f64,
+    /// Where the query's camera is from the template's, in the template's level body frame (forward, starboard),
+    /// metres; `None` without the query's altitude.
+    pub offset_m: Option<[f64; 2]>,
+}
+
+/// A similarity fitted between points on the plane (units of the camera's height).
+struct PlaneFit {
+    heading_change_rad: f64,
+    /// Template over query (the query's height over the template's).
+    scale: f64,
+    query_mean: [f64; 2],
+    template_mean: [f64; 2],
+}
+
 /// Fewest matched points for a heading.
 const MIN_POINTS: usize = 8;
 
@@ -52,6 +71,27 @@ impl SeabedCamera {
         Some([(c - down * s) / ray_down, right / ray_down])
     }
 
+    /// The registration of matched keypoint pairs (query, template) of images of `size_px` on the seabed: the turn
+    /// ([`Self::heading_change`]) and, with the query's altitude above the seabed (metres), where the query's
+    /// camera is from the template's, in the template's level body frame (forward, starboard), metres. The
+    /// template's altitude is the query's times the ratio of the two views' scales on the plane.
+    pub fn register(
+        &self,
+        pairs: &[([f32; 2], [f32; 2])],
+        size_px: [u32; 2],
+        altitude_m: Option<f64>,
+    ) -> Option<SeabedRegistration> {
+        let fit = self.fit(pairs, size_px)?;
+        let offset_m = altitude_m.filter(|a| a.is_finite() && *a > 0.0).map(|h_q| {
+            // h_t·t̄ = R(θ)·h_q·q̄ + offset, and the fit's scale is h_q / h_t.
+            let h_t = h_q / fit.scale;
+            let (s, c) = fit.heading_change_rad.sin_cos();
+            let rq = [c * fit.query_mean[0] - s * fit.query_mean[1], s * fit.query_mean[0] + c * fit.query_mean[1]];
+            [h_t * fit.template_mean[0] - h_q * rq[0], h_t * fit.template_mean[1] - h_q * rq[1]]
+        });
+        Some(SeabedRegistration { heading_change_rad: fit.heading_change_rad, offset_m })
+    }
+
     /// The body's heading when the query was taken minus its heading when the template was, radians, from matched
     /// keypoint pairs (query, template) of images of `size_px`; `None` with fewer than eight points on the seabed,
     /// or when one rotation does not carry the query's points onto the template's within the residual (matches
@@ -59,6 +99,11 @@ impl SeabedCamera {
     /// a scene that is not the seabed, as a wall seen by a camera that looks ahead, is the camera's configuration
     /// (`vision.seabed_min_pitch_deg`), not something the residual tells.
     pub fn heading_change(&self, pairs: &[([f32; 2], [f32; 2])], size_px: [u32; 2]) -> Option<f64> {
+        self.fit(pairs, size_px).map(|f| f.heading_change_rad)
+    }
+
+    /// The similarity between the pairs' points on the plane (template ≈ scale · R(θ) · query + b).
+    fn fit(&self, pairs: &[([f32; 2], [f32; 2])], size_px: [u32; 2]) -> Option<PlaneFit> {
         let ground: Vec<([f64; 2], [f64; 2])> =
             pairs.iter().filter_map(|&(q, t)| Some((self.ground(q, size_px)?, self.ground(t, size_px)?))).collect();
         if ground.len() < MIN_POINTS {
@@ -84,7 +129,12 @@ impl SeabedCamera {
         let scale = dot.hypot(cross) / qq;
         // Σ |t − s R q|² = tt − 2 s (dot cos θ + cross sin θ) + s² qq = tt − s² qq at the optimum.
         let residual = ((tt - scale * scale * qq).max(0.0) / tt).sqrt();
-        (residual <= self.max_residual).then_some(theta)
+        (residual <= self.max_residual).then_some(PlaneFit {
+            heading_change_rad: theta,
+            scale,
+            query_mean: mq,
+            template_mean: mt,
+        })
     }
 }
 
@@ -142,7 +192,7 @@ mod tests {
     }
 
     #[test]
-    fn the_turn_between_two_views_of_the_seabed_is_measured_whatever_the_offset_and_height() {
+    fn the_turn_and_the_offset_between_two_views_of_the_seabed_are_measured_whatever_the_height() {
         let c = camera();
         for (turn_deg, offset, heights) in
             [(0.0, [0.0, 0.0], [2.0, 2.0]), (12.0, [0.4, -0.3], [2.0, 2.3]), (-25.0, [-0.5, 0.6], [2.5, 1.8])]
@@ -153,6 +203,14 @@ mod tests {
             assert!(p.len() > 30, "{} points in view", p.len());
             let measured = c.heading_change(&p, SIZE).expect("a level seabed is measured").to_degrees();
             assert!((measured - turn_deg).abs() < 0.01, "turn {turn_deg}°: measured {measured:.3}°");
+            // With the query's altitude, where it is from the template, in the template's level frame.
+            let r = c.register(&p, SIZE, Some(heights[0])).expect("registered");
+            let (s, co) = template[2].sin_cos();
+            let expected = [co * offset[0] + s * offset[1], -s * offset[0] + co * offset[1]];
+            let got = r.offset_m.expect("an offset with the altitude");
+            let miss = (got[0] - expected[0]).hypot(got[1] - expected[1]);
+            assert!(miss < 1e-3, "turn {turn_deg}°: offset {got:?} m, expected {expected:?} m");
+            assert_eq!(c.register(&p, SIZE, None).map(|r| r.offset_m), Some(None), "no altitude, no offset");
         }
     }
 

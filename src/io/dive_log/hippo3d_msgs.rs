@@ -66,6 +66,15 @@ pub struct View {
     /// … and what it was: the body's heading now minus when the template was learned, degrees.
     #[prost(double, tag = "7")]
     pub heading_change_deg: f64,
+    /// … and with the altitude, where the body is from where the template was taken: the offset was measured …
+    #[prost(bool, tag = "8")]
+    pub offset_measured: bool,
+    /// … forward, in the level body frame then, metres …
+    #[prost(double, tag = "9")]
+    pub offset_forward_m: f64,
+    /// … and to starboard, metres.
+    #[prost(double, tag = "10")]
+    pub offset_starboard_m: f64,
 }
 
 /// A template weighed for a view.
@@ -192,6 +201,9 @@ pub fn descriptor_set() -> &'static [u8] {
                         repeated(field("candidates", 5, Type::Message, Some(".hippo3d.Candidate"))),
                         field("heading_measured", 6, Type::Bool, None),
                         field("heading_change_deg", 7, Type::Double, None),
+                        field("offset_measured", 8, Type::Bool, None),
+                        field("offset_forward_m", 9, Type::Double, None),
+                        field("offset_starboard_m", 10, Type::Double, None),
                     ],
                 ),
                 message(

@@ -697,6 +697,9 @@ impl DiveLog {
                 .collect(),
             heading_measured: view.heading_change_rad.is_some(),
             heading_change_deg: view.heading_change_rad.map_or(0.0, f64::to_degrees),
+            offset_measured: view.offset_from_template_m.is_some(),
+            offset_forward_m: view.offset_from_template_m.map_or(0.0, |o| o[0]),
+            offset_starboard_m: view.offset_from_template_m.map_or(0.0, |o| o[1]),
         };
         self.topics.view.log(view.t_us, &message);
         if self.views % self.params.camera_every == 0 && !jpeg.is_empty() && self.topics.camera.wanted() {
