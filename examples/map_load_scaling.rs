@@ -46,6 +46,7 @@ fn survey(experiences: usize) -> (Hippo3d, Vec<SavedTemplate>) {
             depth_m: Some(8.0),
             bridged_s: 0.0,
             lost_s: 0.0,
+            camera_s: 0.0,
         };
         slam.step(&input).unwrap();
         i += 1;

@@ -10,14 +10,13 @@ use serde::Serialize;
 
 use crate::companion::{Companion, CompanionOptions, Drained, Event, Level};
 use crate::config::ProgramParams;
-use crate::core::StepOutput;
 use crate::io::camera::list_frames;
 use crate::io::dive_log::{DiveLog, EstimateRecord, LogEvent, LogLevel, Produced};
 use crate::io::link::{Clock, Link, LinkAddr};
 use crate::io::map_file::{DiveRecord, MapFile};
 use crate::io::tlog::TlogReader;
 use crate::io::tum::write_tum;
-use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
+use crate::vision::frontend::{FrameOdometry, FrameUse, ViewFrontEnd, ViewObservation};
 use mavlink::dialects::ardupilotmega::MavMessage;
 
 /// What a replay did.
@@ -33,10 +32,12 @@ pub struct ReplaySummary {
     pub rejected_inputs: BTreeMap<String, usize>,
     /// Inputs the core refused.
     pub core_rejections: usize,
-    /// DVL gaps bridged by holding the last velocity, and the time bridged, seconds.
+    /// DVL gaps bridged (by the camera's motion, or by holding the last velocity), and the time bridged, seconds.
     pub dvl_gaps_bridged: usize,
     /// See `dvl_gaps_bridged`.
     pub dvl_bridged_s: f64,
+    /// Of `dvl_bridged_s`, the time whose motion the camera measured, seconds.
+    pub dvl_camera_s: f64,
     /// Odometry steps.
     pub steps: usize,
     /// Camera frames available, frames looked at (after gating), frames that did not decode.
@@ -45,13 +46,15 @@ pub struct ReplaySummary {
     pub frames_processed: usize,
     /// See `frames`.
     pub frames_bad: usize,
+    /// Frames only tracked (registered on the last image) for the camera's motion through a DVL gap.
+    pub frames_tracked: usize,
     /// Templates made, and views that recognised an earlier template.
     pub templates: usize,
     /// See `templates`.
     pub views_recognised: usize,
     /// Bytes the templates hold in memory (histograms, inverted index, verification keypoints and descriptors).
     pub template_bytes: usize,
-    /// Mean vision time per processed frame, milliseconds.
+    /// Mean vision time per frame looked at or tracked, milliseconds.
     pub vision_ms_per_frame: f64,
     /// View observations given to the SLAM.
     pub views: usize,
@@ -93,7 +96,7 @@ use crate::io::tum::Stamped;
 pub struct ReplayOutput {
     /// The published estimates (what `run` would have sent).
     pub published: Vec<Stamped>,
-    /// Dead reckoning at each odometry step.
+    /// The vehicle's own dead reckoning (DVL and attitude, without the camera) at each odometry sample.
     pub dead_reckoning: Vec<Stamped>,
     /// Events.
     pub events: Vec<Event>,
@@ -412,6 +415,7 @@ pub fn replay(
     let companion_options = CompanionOptions { passive: true, ..options.companion.clone() };
     let mut companion =
         Companion::new(params.slam.clone(), params.inputs.clone(), params.companion.clone(), companion_options)?;
+    companion.keep_dvl_dead_reckoning();
     let mut summary = ReplaySummary::default();
     let mut output = ReplayOutput::default();
     let mut reader = TlogReader::new(&bytes);
@@ -421,7 +425,7 @@ pub fn replay(
             let drained = companion.drain();
             sink.take(t_us, &drained, companion)?;
             output.published.extend(drained.published.iter().map(|p| (p.t_us, p.map_from_body)));
-            output.dead_reckoning.extend(drained.steps.iter().map(|s: &StepOutput| (s.t_us, s.odom_from_body)));
+            output.dead_reckoning.extend(drained.dead_reckoning.iter().copied());
             output.events.extend(drained.events);
             for s in &drained.steps {
                 output.first_step.get_or_insert((s.t_us, companion.distance_m()));
@@ -473,7 +477,14 @@ pub fn replay(
                 break;
             }
             next_frame += 1;
-            if !front.due(*frame_us, companion.distance_m()) {
+            let odometry = FrameOdometry {
+                distance_m: companion.distance_m(),
+                altitude_m: companion.altitude_m(*frame_us),
+                dvl_silent_s: companion.dvl_silent_s(*frame_us),
+                attitude_rpy_rad: companion.attitude_rpy_rad(),
+            };
+            let frame_use = front.frame_use(*frame_us, &odometry);
+            if frame_use == FrameUse::Skip {
                 continue;
             }
             let started = Instant::now();
@@ -486,7 +497,18 @@ pub fn replay(
                     continue;
                 }
             };
-            let view = front.process(*frame_us, companion.distance_m(), companion.altitude_m(*frame_us), &image)?;
+            if frame_use == FrameUse::Track {
+                if let Some(m) = front.track(*frame_us, &odometry, &image)? {
+                    companion.on_camera_motion(m.from_us, m.to_us, m.heading_change_rad, m.offset_m);
+                }
+                vision_s += started.elapsed().as_secs_f64();
+                summary.frames_tracked += 1;
+                continue;
+            }
+            let view = front.process(*frame_us, &odometry, &image)?;
+            if let Some(m) = view.camera_motion {
+                companion.on_camera_motion(m.from_us, m.to_us, m.heading_change_rad, m.offset_m);
+            }
             vision_s += started.elapsed().as_secs_f64();
             summary.frames_processed += 1;
             summary.views_recognised += usize::from(!view.new);
@@ -527,6 +549,7 @@ pub fn replay(
     summary.corrupt_records = reader.corrupt_records;
     summary.dvl_gaps_bridged = companion.fuser().gaps_bridged;
     summary.dvl_bridged_s = companion.fuser().bridged_s;
+    summary.dvl_camera_s = companion.fuser().camera_s;
     summary.rejected_inputs = companion.fuser().rejected.iter().map(|(k, v)| (k.to_string(), *v)).collect();
 
     summary.core_rejections = stats.core_rejections;
@@ -534,7 +557,7 @@ pub fn replay(
     summary.views = stats.views;
     summary.templates = front.as_ref().map_or(0, |f| f.templates());
     summary.template_bytes = front.as_ref().map_or(0, |f| f.template_bytes());
-    summary.vision_ms_per_frame = vision_s * 1e3 / summary.frames_processed.max(1) as f64;
+    summary.vision_ms_per_frame = vision_s * 1e3 / (summary.frames_processed + summary.frames_tracked).max(1) as f64;
     summary.loop_closures = stats.loop_closures;
     summary.estimates = stats.estimates;
     summary.resets = stats.resets;
@@ -625,14 +648,21 @@ impl ReplaySummary {
         )];
         if self.frames > 0 {
             lines.push(format!(
-                "  camera: {} frames, {} looked at ({:.1} ms each), {} templates ({:.1} KB each), {} recognised, {} bad",
+                "  camera: {} frames, {} looked at and {} tracked ({:.1} ms each), {} templates ({:.1} KB each), {} recognised, {} bad",
                 self.frames,
                 self.frames_processed,
+                self.frames_tracked,
                 self.vision_ms_per_frame,
                 self.templates,
                 self.template_bytes as f64 / 1e3 / self.templates.max(1) as f64,
                 self.views_recognised,
                 self.frames_bad
+            ));
+        }
+        if self.dvl_gaps_bridged > 0 {
+            lines.push(format!(
+                "  DVL gaps: {} bridged, {:.1} s, of which the camera measured {:.1} s",
+                self.dvl_gaps_bridged, self.dvl_bridged_s, self.dvl_camera_s
             ));
         }
         lines.extend(self.missing_inputs.iter().map(|text| format!("  missing: {text}")));

@@ -23,7 +23,7 @@ use crate::io::link::{Clock, Link, LinkAddr, LinkEvent};
 use crate::io::map_file::DiveRecord;
 use crate::io::water_linked::{DvlReader, DvlReport};
 use crate::replay::{open_maps, save_map, MapOptions, MapReport, MapSession};
-use crate::vision::frontend::{ViewFrontEnd, ViewObservation};
+use crate::vision::frontend::{CameraMotion, FrameOdometry, FrameUse, ViewFrontEnd, ViewObservation};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -104,6 +104,8 @@ pub fn run(params: &ProgramParams, options: RunOptions) -> Result<RunSummary> {
 enum VisionMessage {
     /// A view, the templates so far, and the frame as JPEG when the dive log asked for it.
     View(ViewObservation, usize, Vec<u8>),
+    /// A frame tracked through a DVL gap: the camera's motion from the last image.
+    Motion(CameraMotion),
     CameraDown(String),
     CameraUp(String),
 }
@@ -116,30 +118,49 @@ struct CameraCounters {
     bad: AtomicUsize,
 }
 
-/// What the vision thread reads of the odometry: the distance along the path (its gate) and the altitude above
-/// the seabed (its registrations), f64 bits (NaN: no altitude).
+/// What the vision thread reads of the odometry: the distance along the path (its gate), the altitude above
+/// the seabed (its registrations), f64 bits (NaN: no altitude), and when the DVL last reported (µs on the
+/// session's clock; `u64::MAX` before it did).
 #[derive(Debug)]
 struct VisionOdometry {
     distance_m: AtomicU64,
     altitude_m: AtomicU64,
+    dvl_us: AtomicU64,
+    /// The attitude's roll, pitch and yaw, radians, f64 bits (NaN: none yet).
+    attitude_rpy_rad: [AtomicU64; 3],
 }
 
 impl VisionOdometry {
     fn new() -> Self {
-        Self { distance_m: AtomicU64::new(0f64.to_bits()), altitude_m: AtomicU64::new(f64::NAN.to_bits()) }
+        Self {
+            distance_m: AtomicU64::new(0f64.to_bits()),
+            altitude_m: AtomicU64::new(f64::NAN.to_bits()),
+            dvl_us: AtomicU64::new(u64::MAX),
+            attitude_rpy_rad: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+        }
     }
 
-    fn store(&self, distance_m: f64, altitude_m: Option<f64>) {
-        self.distance_m.store(distance_m.to_bits(), Ordering::Relaxed);
-        self.altitude_m.store(altitude_m.unwrap_or(f64::NAN).to_bits(), Ordering::Relaxed);
+    fn store(&self, companion: &Companion, now_us: u64) {
+        let altitude_m = companion.altitude_m(now_us).unwrap_or(f64::NAN);
+        self.distance_m.store(companion.distance_m().to_bits(), Ordering::Relaxed);
+        self.altitude_m.store(altitude_m.to_bits(), Ordering::Relaxed);
+        self.dvl_us.store(companion.fuser().last_dvl_us().unwrap_or(u64::MAX), Ordering::Relaxed);
+        let rpy = companion.attitude_rpy_rad().unwrap_or([f64::NAN; 3]);
+        for (stored, angle) in self.attitude_rpy_rad.iter().zip(rpy) {
+            stored.store(angle.to_bits(), Ordering::Relaxed);
+        }
     }
 
-    fn distance_m(&self) -> f64 {
-        f64::from_bits(self.distance_m.load(Ordering::Relaxed))
-    }
-
-    fn altitude_m(&self) -> Option<f64> {
-        Some(f64::from_bits(self.altitude_m.load(Ordering::Relaxed))).filter(|a| a.is_finite())
+    /// What the odometry says at a frame taken at `t_us`.
+    fn at(&self, t_us: u64) -> FrameOdometry {
+        let dvl_us = self.dvl_us.load(Ordering::Relaxed);
+        FrameOdometry {
+            distance_m: f64::from_bits(self.distance_m.load(Ordering::Relaxed)),
+            altitude_m: Some(f64::from_bits(self.altitude_m.load(Ordering::Relaxed))).filter(|a| a.is_finite()),
+            dvl_silent_s: if dvl_us == u64::MAX { 0.0 } else { t_us.saturating_sub(dvl_us) as f64 * 1e-6 },
+            attitude_rpy_rad: Some(self.attitude_rpy_rad.each_ref().map(|a| f64::from_bits(a.load(Ordering::Relaxed))))
+                .filter(|rpy| rpy.iter().all(|a| a.is_finite())),
+        }
     }
 }
 
@@ -193,11 +214,24 @@ fn spawn_vision(
         let mut processed = 0usize;
         while !stop.load(Ordering::Relaxed) {
             let Ok((t_us, image)) = frame_rx.recv_timeout(Duration::from_millis(100)) else { continue };
-            let distance = odometry.distance_m();
-            if !front.due(t_us, distance) {
-                continue;
+            let at = odometry.at(t_us);
+            match front.frame_use(t_us, &at) {
+                FrameUse::Skip => continue,
+                FrameUse::Track => {
+                    match front.track(t_us, &at, &image) {
+                        Ok(Some(motion)) => {
+                            if tx.blocking_send(VisionMessage::Motion(motion)).is_err() {
+                                break;
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => tracing::warn!("vision: {e}"),
+                    }
+                    continue;
+                }
+                FrameUse::View => {}
             }
-            match front.process(t_us, distance, odometry.altitude_m(), &image) {
+            match front.process(t_us, &at, &image) {
                 Ok(view) => {
                     let templates = front.templates();
                     // The dive log keeps every Nth looked-at frame: encode only those.
@@ -329,10 +363,16 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
                     summary.views += 1;
                     summary.templates = templates;
                     summary.views_recognised += usize::from(!view.new);
+                    if let Some(m) = view.camera_motion {
+                        companion.on_camera_motion(m.from_us, m.to_us, m.heading_change_rad, m.offset_m);
+                    }
                     companion.on_view(view.view_input());
                     if let Some(log) = &mut log {
                         log_or_warn(log.view(&jpeg, &view));
                     }
+                }
+                Some(VisionMessage::Motion(m)) => {
+                    companion.on_camera_motion(m.from_us, m.to_us, m.heading_change_rad, m.offset_m);
                 }
                 Some(VisionMessage::CameraDown(name)) => {
                     companion.note(clock.now_us(), Level::Warning, format!("camera {name} lost: running on odometry, reopening"));
@@ -345,7 +385,7 @@ async fn run_async(params: &ProgramParams, options: RunOptions) -> Result<RunSum
             _ = ticker.tick() => {
                 let now_us = clock.now_us();
                 companion.tick(now_us);
-                vision_odometry.store(companion.distance_m(), companion.altitude_m(now_us));
+                vision_odometry.store(&companion, now_us);
             }
             _ = &mut stop => break,
             _ = sleep_until(deadline) => break,

@@ -272,6 +272,7 @@ fn write_map_file_seeds() {
             depth_m: Some(4.0),
             bridged_s: 0.0,
             lost_s: 0.0,
+            camera_s: 0.0,
         };
         slam.step(&input).unwrap();
     }

@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 use hippo3d::io::camera::{list_frames, Camera, CameraSource};
 use hippo3d::vision::bow::BowVector;
 use hippo3d::vision::features::{read_image, FeatureExtractor};
-use hippo3d::vision::frontend::ViewFrontEnd;
+use hippo3d::vision::frontend::{FrameOdometry, ViewFrontEnd};
 use hippo3d::vision::vocabulary::{TrainOptions, Vocabulary};
 use hippo3d::vision::{Detector, VisionParams};
 use opencv::prelude::*;
@@ -31,6 +31,18 @@ fn truth() -> Vec<(u64, f64, f64, f64)> {
             ((v[0] * 1e6).round() as u64, v[1], v[2], q.euler_angles().2)
         })
         .collect()
+}
+
+/// The true attitude (roll, pitch, yaw, radians) at `t_us`.
+fn attitude_at(t_us: u64) -> [f64; 3] {
+    let text = std::fs::read_to_string(dive().join("truth.tum")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect()).collect();
+    let i = rows.partition_point(|v| ((v[0] * 1e6).round() as u64) < t_us).min(rows.len() - 1);
+    let v = &rows[i];
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
+    let (roll, pitch, yaw) = q.euler_angles();
+    [roll, pitch, yaw]
 }
 
 fn pose_at(truth: &[(u64, f64, f64, f64)], t_us: u64) -> (f64, f64, f64) {
@@ -124,7 +136,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         let mut front = ViewFrontEnd::from_params(&params).unwrap();
         let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
         let a = pose_at(&truth, ta);
-        let first = front.process(ta, 0.0, None, &read_image(&pa).unwrap()).unwrap();
+        let first = front.process(ta, &FrameOdometry::at(0.0), &read_image(&pa).unwrap()).unwrap();
         assert!(first.new);
         // What one template holds: at most verify_keypoints keypoints (8 B) with their compact descriptors
         // (SIFT 128 B, ORB 32 B), and its histogram twice (the template's and the inverted index's, 8 B an entry,
@@ -133,7 +145,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
         let most = params.verify_keypoints * (8 + descriptor_bytes) + 1000 * 2 * 8 + 64;
         let held = front.template_bytes();
         assert!(held > 1000 && held <= most, "{detector:?}: one template holds {held} bytes (at most {most})");
-        let revisit = front.process(tb, 60.0, None, &read_image(&pb).unwrap()).unwrap();
+        let revisit = front.process(tb, &FrameOdometry::at(60.0), &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new, "{detector:?}: the revisit is recognised: {revisit:?}");
         assert_eq!(revisit.template, first.template);
         assert!(revisit.candidates[0].2 >= params.min_inliers, "{detector:?}: verified: {revisit:?}");
@@ -157,7 +169,7 @@ fn a_revisit_matches_its_first_lap_template_and_a_far_place_does_not() {
                 (p.0 - a.0).hypot(p.1 - a.1) > 5.0 && (t - t0) as f64 * 1e-6 < 50.0
             })
             .unwrap();
-        let far = front.process(*tc, 10.0, None, &read_image(pc).unwrap()).unwrap();
+        let far = front.process(*tc, &FrameOdometry::at(10.0), &read_image(pc).unwrap()).unwrap();
         assert!(far.new || far.template != first.template, "{detector:?}: a far place is not the first: {far:?}");
     }
 }
@@ -272,12 +284,12 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
         let params = VisionParams { verify_descriptor_step: step, ..Default::default() };
         let mut front = ViewFrontEnd::from_params(&params).unwrap();
         let ((ta, pa), (tb, pb)) = revisit_pair(&mut front);
-        let first = front.process(ta, 0.0, None, &read_image(&pa).unwrap()).unwrap();
+        let first = front.process(ta, &FrameOdometry::at(0.0), &read_image(&pa).unwrap()).unwrap();
         let saved = front.saved_templates();
         let bytes = saved[first.template as usize].geometry.descriptor_bytes();
         assert!(bytes.len() >= 128 * 100, "step {step}: {} descriptor bytes kept", bytes.len());
         let off_step = bytes.iter().filter(|&&v| v % step != 0).count();
-        let revisit = front.process(tb, 60.0, None, &read_image(&pb).unwrap()).unwrap();
+        let revisit = front.process(tb, &FrameOdometry::at(60.0), &read_image(&pb).unwrap()).unwrap();
         assert!(!revisit.new && revisit.template == first.template, "step {step}: recognised: {revisit:?}");
         let inliers = revisit.candidates.iter().find(|c| c.0 == first.template).map_or(0, |c| c.2);
         (off_step, bytes.iter().filter(|&&v| v % 4 != 0).count(), inliers)
@@ -291,4 +303,61 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
     // 1, 2, 3, 4 and 8 give 31, 29, 33, 26 and 33 inliers (`bench place-recognition` measures it on whole dives).
     let least = VisionParams::default().min_inliers.max(inliers_1 * 6 / 10);
     assert!(inliers_4 >= least, "inliers {inliers_1} as extracted, {inliers_4} rounded to 4 (at least {least})");
+}
+
+/// While the DVL is silent, frames that the view gate leaves out are tracked: each is registered on the last, and
+/// the camera's motion between them, on the seabed with the altitude, is the vehicle's (the revisit dive flies
+/// 2.5 m above a flat seabed at 0.5 m/s, one frame a second).
+#[test]
+fn frames_tracked_through_a_dvl_gap_measure_the_vehicles_motion() {
+    let frames = list_frames(&dive().join("frames")).unwrap();
+    let truth = truth();
+    let mut front = ViewFrontEnd::from_params(&VisionParams::default()).unwrap();
+    let reporting = FrameOdometry { altitude_m: Some(2.5), ..FrameOdometry::default() };
+    let silent = FrameOdometry { dvl_silent_s: 3.0, ..reporting };
+    // The first long side, after the start: 15 s of straight travel north.
+    let (t0, p0) = &frames[3];
+    let reporting = FrameOdometry { attitude_rpy_rad: Some(attitude_at(*t0)), ..reporting };
+    front.process(*t0, &reporting, &read_image(p0).unwrap()).unwrap();
+    use hippo3d::vision::frontend::FrameUse;
+    assert_eq!(front.frame_use(frames[4].0, &reporting), FrameUse::Skip, "the DVL reports: not tracked");
+    assert_eq!(front.frame_use(frames[4].0, &FrameOdometry { altitude_m: None, ..silent }), FrameUse::Skip);
+    // The camera's motion less the truth's, summed (north, east, metres), and the distance it spans.
+    let (mut north, mut east, mut travelled) = (0.0, 0.0, 0.0);
+    let (mut worst_m, mut missed): (f64, usize) = (0.0, 0);
+    for (t, path) in &frames[4..19] {
+        // A frame the view gate lets through is looked at, and measures the motion as well.
+        let image = read_image(path).unwrap();
+        let silent = FrameOdometry { attitude_rpy_rad: Some(attitude_at(*t)), ..silent };
+        let motion = match front.frame_use(*t, &silent) {
+            FrameUse::Track => front.track(*t, &silent, &image).unwrap(),
+            FrameUse::View => front.process(*t, &silent, &image).unwrap().camera_motion,
+            FrameUse::Skip => panic!("a frame 1 s after the last is tracked"),
+        };
+        let Some(motion) = motion else {
+            missed += 1;
+            continue;
+        };
+        let (a, b) = (pose_at(&truth, motion.from_us), pose_at(&truth, motion.to_us));
+        let (s, c) = a.2.sin_cos();
+        let (dn, de) = (b.0 - a.0, b.1 - a.1);
+        let true_offset = [c * dn + s * de, -s * dn + c * de];
+        let error = (motion.offset_m[0] - true_offset[0]).hypot(motion.offset_m[1] - true_offset[1]);
+        worst_m = worst_m.max(error);
+        assert!(
+            (motion.heading_change_rad - (b.2 - a.2)).abs() < 0.5f64.to_radians(),
+            "turn {:.2}°, truth {:.2}°",
+            motion.heading_change_rad.to_degrees(),
+            (b.2 - a.2).to_degrees()
+        );
+        north += c * motion.offset_m[0] - s * motion.offset_m[1] - dn;
+        east += s * motion.offset_m[0] + c * motion.offset_m[1] - de;
+        travelled += dn.hypot(de);
+    }
+    // Sparse stretches of seabed give too few matches for some pairs: their time is bridged otherwise.
+    assert!(missed <= 3, "{missed} of 15 frames not registered");
+    assert!(travelled > 5.0, "the registered frames span {travelled:.2} m");
+    assert!(worst_m < 0.1, "the worst image-to-image error is {worst_m:.3} m");
+    let drift = north.hypot(east);
+    assert!(drift < 0.08 * travelled, "over {travelled:.2} m the camera's motion is {drift:.3} m off");
 }

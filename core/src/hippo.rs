@@ -46,6 +46,11 @@ pub struct OdometryInput {
     /// odometry); grows the position σ by `uncertainty.lost_mps` per second.
     #[serde(default)]
     pub lost_s: f64,
+    /// Seconds of this sample's interval whose motion the DVL did not measure but the camera did, registering
+    /// successive images on the seabed (already in `motion`); grows the position σ by `uncertainty.camera_mps`
+    /// per second.
+    #[serde(default)]
+    pub camera_s: f64,
 }
 
 /// One view observation: which template the camera saw, and how well it matched.
@@ -92,6 +97,9 @@ pub enum InputError {
     /// A match score outside [0, 1].
     #[error("view score {0} is outside [0, 1]")]
     BadScore(f64),
+    /// Seconds of an interval (bridged, lost, measured by the camera) that are negative or not finite.
+    #[error("{0} of {1} s is not a duration")]
+    BadSeconds(&'static str, f64),
 }
 
 /// A change of the map reported by a step.
@@ -629,7 +637,7 @@ impl Hippo3d {
         // A view seen before motion was lost (a DVL gap too long to bridge: the gap's time comes before the
         // sample's last, measured, interval) was seen at a place that odometry cannot relate to the body now.
         let placeable_from_us = if input.lost_s > 0.0 {
-            let measured_s = (dt_s - input.lost_s - input.bridged_s).max(0.0);
+            let measured_s = (dt_s - input.lost_s - input.bridged_s - input.camera_s).max(0.0);
             input.t_us.saturating_sub((measured_s * 1e6) as u64)
         } else {
             0
@@ -852,17 +860,18 @@ impl Hippo3d {
 
     /// The growth of the position σ over one sample: `per_metre` of the horizontal path (depth comes from the
     /// pressure sensor and does not drift), `per_second` of the time, and the motion odometry did not measure
-    /// (`bridged_mps` per second bridged, `lost_mps` per second lost), metres.
+    /// (`bridged_mps` per second bridged, `lost_mps` per second lost, `camera_mps` per second the camera measured),
+    /// metres.
     fn sigma_growth(&self, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
         u.per_metre * horizontal_m + u.per_second * dt_s + self.unmeasured_growth(input)
     }
 
-    /// The growth of the position σ over one sample from the motion odometry did not measure: `bridged_mps` per
-    /// second bridged and `lost_mps` per second lost, metres.
+    /// The growth of the position σ over one sample from the motion the DVL did not measure: `bridged_mps` per
+    /// second bridged, `lost_mps` per second lost and `camera_mps` per second the camera measured, metres.
     fn unmeasured_growth(&self, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
-        u.bridged_mps * input.bridged_s + u.lost_mps * input.lost_s
+        u.bridged_mps * input.bridged_s + u.lost_mps * input.lost_s + u.camera_mps * input.camera_s
     }
 
     /// One-sigma position uncertainty: the floor plus what has grown since the last loop closure, metres.
@@ -1036,6 +1045,11 @@ impl Hippo3d {
         if let Some(d) = input.depth_m {
             if !d.is_finite() {
                 return Err(InputError::NonFinite("depth"));
+            }
+        }
+        for (what, seconds) in [("bridged", input.bridged_s), ("lost", input.lost_s), ("camera", input.camera_s)] {
+            if !(seconds.is_finite() && seconds >= 0.0) {
+                return Err(InputError::BadSeconds(what, seconds));
             }
         }
         if let Some(prev) = &self.odometry {

@@ -293,6 +293,9 @@ pub struct UncertaintyParams {
     /// lock losses of the development dives (seeds 1–2, travel at 0.26–0.44 m/s) cost dead reckoning: 0.24 m/s of
     /// lost time, RMS per axis; a faster vehicle needs more.
     pub lost_mps: f64,
+    /// Growth of σ per second of a DVL gap whose motion the camera measured instead (successive images registered
+    /// on the seabed with the altitude), metres per second.
+    pub camera_mps: f64,
     /// Cap of σ, metres.
     pub max_m: f64,
     /// A loop closure with the estimate farther from the recognised experience than this many
@@ -313,6 +316,7 @@ impl Default for UncertaintyParams {
             per_second: 0.0,
             bridged_mps: 0.1,
             lost_mps: 0.25,
+            camera_mps: 0.05,
             max_m: 50.0,
             max_closure_sigmas: 4.0,
             yaw_base_rad: 0.02,
@@ -482,6 +486,7 @@ impl Params {
         non_negative("uncertainty.per_second", u.per_second)?;
         non_negative("uncertainty.bridged_mps", u.bridged_mps)?;
         non_negative("uncertainty.lost_mps", u.lost_mps)?;
+        non_negative("uncertainty.camera_mps", u.camera_mps)?;
         non_negative("uncertainty.max_closure_sigmas", u.max_closure_sigmas)?;
         check(
             "uncertainty.max_m",

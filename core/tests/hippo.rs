@@ -26,6 +26,7 @@ fn inputs(seed: u64) -> Vec<(OdometryInput, Option<ViewInput>)> {
                 depth_m: Some(3.0 + 0.001 * i as f64),
                 bridged_s: 0.0,
                 lost_s: 0.0,
+                camera_s: 0.0,
             };
             let view = (i % 2 == 0).then(|| {
                 let place = ((pos.x / 1.5).floor() as i64 * 1000 + (pos.y / 1.5).floor() as i64) as u64;
@@ -105,6 +106,10 @@ fn bad_inputs_are_refused_and_change_nothing() {
     assert!(matches!(slam.step(&fast), Err(InputError::AbsurdSpeed { .. })));
     let old = OdometryInput { t_us: inputs[3].0.t_us, ..good };
     assert!(matches!(slam.step(&old), Err(InputError::OutOfOrder { .. })));
+    let lost = OdometryInput { lost_s: f64::NAN, ..good };
+    assert!(matches!(slam.step(&lost), Err(InputError::BadSeconds("lost", _))));
+    let camera = OdometryInput { camera_s: -1.0, ..good };
+    assert_eq!(slam.step(&camera), Err(InputError::BadSeconds("camera", -1.0)));
     assert_eq!(
         slam.add_view(ViewInput {
             t_us: good.t_us,
@@ -163,6 +168,7 @@ fn a_view_seen_before_motion_was_lost_is_dropped_and_one_seen_after_is_kept() {
         depth_m: Some(3.0),
         bridged_s: 0.0,
         lost_s,
+        camera_s: 0.0,
     };
     slam.step(&sample(1_000_000, 0.0)).unwrap();
     let out = slam.step(&sample(1_100_000, 0.0)).unwrap();
@@ -190,4 +196,34 @@ fn a_view_seen_before_motion_was_lost_is_dropped_and_one_seen_after_is_kept() {
     assert_eq!(out.dropped_views, 1, "the view seen during the gap is dropped");
     assert_eq!(out.views.len(), 1, "the view seen after it is applied");
     assert!(out.events.iter().any(|e| matches!(e, MapEvent::NewViewCell { template: 2, .. })));
+}
+
+/// A gap's seconds grow the position σ at the rate of how their motion was had: the camera's registrations are
+/// trusted more than a held velocity, and that more than nothing.
+#[test]
+fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
+    let sample = |t_us: u64, unmeasured: [f64; 3]| OdometryInput {
+        t_us,
+        motion: BodyMotion::Delta(Vector3::new(0.04, 0.0, 0.0)),
+        ned_from_body: UnitQuaternion::identity(),
+        depth_m: Some(3.0),
+        bridged_s: unmeasured[0],
+        lost_s: unmeasured[1],
+        camera_s: unmeasured[2],
+    };
+    let sigma_after = |unmeasured: [f64; 3]| {
+        let mut slam = Hippo3d::new(Params::default()).unwrap();
+        slam.step(&sample(1_000_000, [0.0; 3])).unwrap();
+        slam.step(&sample(1_100_000, [0.0; 3])).unwrap();
+        slam.step(&sample(5_100_000, unmeasured)).unwrap().position_sigma_m
+    };
+    let u = Params::default().uncertainty;
+    let measured = sigma_after([0.0; 3]);
+    for (unmeasured, rate) in
+        [([3.9, 0.0, 0.0], u.bridged_mps), ([0.0, 3.9, 0.0], u.lost_mps), ([0.0, 0.0, 3.9], u.camera_mps)]
+    {
+        let grown = sigma_after(unmeasured) - measured;
+        assert!((grown - 3.9 * rate).abs() < 1e-9, "{unmeasured:?}: σ grew {grown} m, {} m expected", 3.9 * rate);
+    }
+    assert!(u.camera_mps < u.bridged_mps && u.bridged_mps < u.lost_mps);
 }

@@ -60,6 +60,7 @@ fn dive_measured(
                 depth_m: Some(4.0 + truth.z),
                 bridged_s: 0.0,
                 lost_s: 0.0,
+                camera_s: 0.0,
             };
             let view = (i % 2 == 0).then(|| {
                 let spacings = angle.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * places as f64;

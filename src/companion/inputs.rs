@@ -124,6 +124,8 @@ pub struct InputFuser {
     /// The last altitude above the seabed (a downward DISTANCE_SENSOR), metres.
     altitude: Option<(u64, f64)>,
     last_odometry_us: Option<u64>,
+    /// The attitude of the last odometry sample.
+    last_odometry_attitude: Option<UnitQuaternion<f64>>,
     /// The last DVL body velocity, m/s.
     last_velocity_body: Option<Vector3<f64>>,
     /// Per barometer instance, what it has read.
@@ -135,9 +137,25 @@ pub struct InputFuser {
     pub gaps_bridged: usize,
     /// See `gaps_bridged`.
     pub bridged_s: f64,
+    /// The camera's motion between successive images, as registered on the seabed, that a DVL gap may still
+    /// need ([`Self::on_camera_motion`]).
+    camera_motion: Vec<CameraSegment>,
+    /// Of `bridged_s`'s gaps, the time whose motion the camera measured instead, seconds.
+    pub camera_s: f64,
     /// Refused inputs by reason.
     pub rejected: BTreeMap<&'static str, usize>,
 }
+
+/// The camera's horizontal motion from one image to the next, north and east, metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CameraSegment {
+    from_us: u64,
+    to_us: u64,
+    ned_m: [f64; 2],
+}
+
+/// Most camera segments kept for a gap (a gap longer than this many images is mostly lost anyway).
+const MAX_CAMERA_SEGMENTS: usize = 512;
 
 impl InputFuser {
     /// A fuser with its settings.
@@ -150,10 +168,13 @@ impl InputFuser {
             depth: None,
             altitude: None,
             last_odometry_us: None,
+            last_odometry_attitude: None,
             last_velocity_body: None,
             pressures: [None; 3],
             gaps_bridged: 0,
             bridged_s: 0.0,
+            camera_motion: Vec::new(),
+            camera_s: 0.0,
             rejected: BTreeMap::new(),
         }
     }
@@ -161,6 +182,58 @@ impl InputFuser {
     fn reject(&mut self, reason: &'static str) -> Option<OdometryInput> {
         *self.rejected.entry(reason).or_default() += 1;
         None
+    }
+
+    /// When the DVL's last accepted delta arrived, µs; `None` before any.
+    pub fn last_dvl_us(&self) -> Option<u64> {
+        self.last_odometry_us
+    }
+
+    /// How long the DVL has been silent at `t_us` (since its last accepted delta), seconds; `None` before any.
+    pub fn dvl_silent_s(&self, t_us: u64) -> Option<f64> {
+        self.last_odometry_us.map(|t| t_us.saturating_sub(t) as f64 * 1e-6)
+    }
+
+    /// Takes the camera's motion from an image at `from_us` to one at `to_us` (received now, at `to_us`), as the
+    /// two images registered on the seabed: the heading change between them (radians) and where the camera is
+    /// now from where it was, in the level body frame then (forward, starboard), metres. It goes into the odometry
+    /// only for a DVL gap it overlaps ([`Self::on_dvl_delta`]). Refused without a fresh attitude (the frame then
+    /// is the heading now less the change), or at an absurd speed.
+    pub fn on_camera_motion(&mut self, from_us: u64, to_us: u64, heading_change_rad: f64, offset_m: [f64; 2]) {
+        if !(heading_change_rad.is_finite() && offset_m.iter().all(|v| v.is_finite())) || to_us <= from_us {
+            *self.rejected.entry("camera motion not finite").or_default() += 1;
+            return;
+        }
+        let fresh =
+            |(t, _): &(u64, UnitQuaternion<f64>)| to_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_attitude_age_s;
+        let Some((_, attitude)) = self.attitude.filter(fresh) else {
+            *self.rejected.entry("camera motion without a fresh attitude").or_default() += 1;
+            return;
+        };
+        let dt_s = (to_us - from_us) as f64 * 1e-6;
+        if offset_m[0].hypot(offset_m[1]) / dt_s > self.params.max_speed_mps {
+            *self.rejected.entry("camera speed absurd").or_default() += 1;
+            return;
+        }
+        let (s, c) = (attitude.euler_angles().2 - heading_change_rad).sin_cos();
+        let [forward, starboard] = offset_m;
+        let ned_m = [c * forward - s * starboard, s * forward + c * starboard];
+        let needed_after_us = self.last_odometry_us.unwrap_or(0);
+        self.camera_motion.retain(|m| m.to_us > needed_after_us);
+        if self.camera_motion.len() >= MAX_CAMERA_SEGMENTS {
+            self.camera_motion.remove(0);
+        }
+        self.camera_motion.push(CameraSegment { from_us, to_us, ned_m });
+    }
+
+    /// The camera's motion over `from_us..to_us` (north, east, metres) and the seconds of it the camera covered:
+    /// each segment's motion in proportion to its overlap with the interval (its speed held over it).
+    fn camera_motion_over(&self, from_us: u64, to_us: u64) -> ([f64; 2], f64) {
+        self.camera_motion.iter().fold(([0.0; 2], 0.0), |(ned, covered_s), m| {
+            let overlap_us = m.to_us.min(to_us).saturating_sub(m.from_us.max(from_us));
+            let share = overlap_us as f64 / (m.to_us - m.from_us) as f64;
+            ([ned[0] + share * m.ned_m[0], ned[1] + share * m.ned_m[1]], covered_s + overlap_us as f64 * 1e-6)
+        })
     }
 
     /// The altitude above the seabed at `t_us` (the last downward DISTANCE_SENSOR reading within its range, at
@@ -306,20 +379,27 @@ impl InputFuser {
         let depth_m =
             self.depth.filter(|(t, _)| t_us.abs_diff(*t) as f64 * 1e-6 <= self.params.max_depth_age_s).map(|(_, d)| d);
         // After a loss of bottom lock (or refused deltas) the first delta covers only the DVL's last ping: the
-        // motion during the gap is in no message. Bridge the gap with the last body velocity, up to
-        // `max_dvl_gap_bridge_s`, rather than assume a stop; the rest of a longer gap is lost. The core grows its
-        // uncertainty by both.
+        // motion during the gap is in no message. What the camera measured of it (successive images registered on
+        // the seabed) fills it; the rest is bridged with the last body velocity, up to `max_dvl_gap_bridge_s`,
+        // rather than assume a stop, and the rest of a longer gap is lost. The core grows its uncertainty by each.
         let mut bridged = delta;
-        let (mut bridged_s, mut lost_s) = (0.0, 0.0);
+        let (mut bridged_s, mut lost_s, mut camera_s) = (0.0, 0.0, 0.0);
         if let Some(prev) = self.last_odometry_us {
             let gap_s = (t_us - prev) as f64 * 1e-6 - dt_s;
             if gap_s > 0.5 * dt_s {
+                let gap_end_us = t_us.saturating_sub((dt_s * 1e6) as u64);
+                let (ned_m, covered_s) = self.camera_motion_over(prev, gap_end_us);
+                camera_s = covered_s.min(gap_s);
+                // The core turns a sample's delta by the attitude halfway through its interval.
+                let mid = self.last_odometry_attitude.map_or(attitude, |before| before.slerp(&attitude, 0.5));
+                bridged += mid.inverse() * Vector3::new(ned_m[0], ned_m[1], 0.0);
                 let v = self.last_velocity_body.unwrap_or_else(Vector3::zeros);
-                bridged_s = gap_s.min(self.params.max_dvl_gap_bridge_s);
-                lost_s = gap_s - bridged_s;
+                bridged_s = (gap_s - camera_s).min(self.params.max_dvl_gap_bridge_s);
+                lost_s = gap_s - camera_s - bridged_s;
                 bridged += v * bridged_s;
                 self.gaps_bridged += 1;
-                self.bridged_s += bridged_s;
+                self.bridged_s += bridged_s + camera_s;
+                self.camera_s += camera_s;
                 if lost_s > 0.0 {
                     *self.rejected.entry("dvl gap too long to bridge").or_default() += 1;
                 }
@@ -327,6 +407,7 @@ impl InputFuser {
         }
         self.last_velocity_body = Some(delta / dt_s);
         self.last_odometry_us = Some(t_us);
+        self.last_odometry_attitude = Some(attitude);
         Some(OdometryInput {
             t_us,
             motion: BodyMotion::Delta(bridged),
@@ -334,6 +415,7 @@ impl InputFuser {
             depth_m,
             bridged_s,
             lost_s,
+            camera_s,
         })
     }
 
@@ -353,9 +435,59 @@ impl InputFuser {
     }
 }
 
+/// The vehicle's own dead reckoning, as its autopilot integrates it: the DVL's deltas (a gap bridged by the held
+/// velocity up to `max_dvl_gap_bridge_s`, the rest lost) turned by the attitude, depth from the pressure sensor,
+/// and nothing from the camera. It is what Hippo 3D is compared with; the core's odometry also has the camera's
+/// motion through DVL gaps.
+#[derive(Debug, Clone)]
+pub struct DvlDeadReckoning {
+    fuser: InputFuser,
+    position_ned: Vector3<f64>,
+    /// The last sample's time (µs), attitude and depth (metres).
+    last: Option<(u64, UnitQuaternion<f64>, Option<f64>)>,
+    /// Poses since the last [`Self::take`]: µs and `odom_from_body`.
+    track: Vec<(u64, nalgebra::Isometry3<f64>)>,
+}
+
+impl DvlDeadReckoning {
+    /// Dead reckoning with these input settings, from the origin.
+    pub fn new(params: InputParams) -> Self {
+        Self { fuser: InputFuser::new(params), position_ned: Vector3::zeros(), last: None, track: Vec::new() }
+    }
+
+    /// Takes one message received at `t_us` (the companion's fuser takes the same).
+    pub fn on_message(&mut self, t_us: u64, message: &MavMessage) {
+        let Some(odometry) = self.fuser.on_message(t_us, message) else { return };
+        let q = odometry.ned_from_body;
+        if let Some((last_us, last_q, last_depth_m)) = self.last {
+            // As the core integrates its odometry: the delta turned by the attitude halfway through the interval,
+            // the depth's change from the pressure sensor.
+            let dt_s = t_us.saturating_sub(last_us) as f64 * 1e-6;
+            let delta = match odometry.motion {
+                BodyMotion::Delta(d) => d,
+                BodyMotion::Velocity(v) => v * dt_s,
+            };
+            let step = last_q.slerp(&q, 0.5) * delta;
+            let down = match (last_depth_m, odometry.depth_m) {
+                (Some(a), Some(b)) => b - a,
+                _ => step.z,
+            };
+            self.position_ned += Vector3::new(step.x, step.y, down);
+        }
+        self.last = Some((t_us, q, odometry.depth_m));
+        let pose = nalgebra::Isometry3::from_parts(self.position_ned.into(), q);
+        self.track.push((t_us, pose));
+    }
+
+    /// The poses since the last call: µs and `odom_from_body`.
+    pub fn take(&mut self) -> Vec<(u64, nalgebra::Isometry3<f64>)> {
+        std::mem::take(&mut self.track)
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::ardupilotmega::{MavDistanceSensor, DISTANCE_SENSOR_DATA};
+    use mavlink::dialects::ardupilotmega::{MavDistanceSensor, ATTITUDE_DATA, DISTANCE_SENSOR_DATA};
 
     use super::*;
 
@@ -391,5 +523,41 @@ mod tests {
         // Past max_altitude_age_s it is not used.
         let stale_us = 1_000_000 + (InputParams::default().max_altitude_age_s * 1e6) as u64 + 1;
         assert_eq!(fuser.altitude_m(stale_us), None);
+    }
+
+    fn heading(yaw_rad: f32) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA { yaw: yaw_rad, ..Default::default() })
+    }
+
+    #[test]
+    fn a_dvl_gap_takes_the_motion_the_camera_measured_and_bridges_only_the_rest() {
+        let mut fuser = InputFuser::new(InputParams::default());
+        let east = std::f32::consts::FRAC_PI_2;
+        fuser.on_message(900_000, &heading(east));
+        // Heading east at 0.4 m/s; then the DVL is silent from 1 s to 9 s (its next delta measures 9.0–9.2 s).
+        assert!(fuser.on_dvl_delta(1_000_000, Vector3::new(0.08, 0.0, 0.0), 0.2).is_some());
+        // Meanwhile the camera, one image a second from 0.5 s to 7.5 s, measures 0.3 m forward between each.
+        for k in 0..7u64 {
+            let to_us = 1_500_000 + k * 1_000_000;
+            fuser.on_message(to_us, &heading(east));
+            fuser.on_camera_motion(to_us - 1_000_000, to_us, 0.0, [0.3, 0.0]);
+        }
+        fuser.on_message(9_150_000, &heading(east));
+        let odometry = fuser.on_dvl_delta(9_200_000, Vector3::new(0.08, 0.0, 0.0), 0.2).expect("a sample");
+        // The camera covered 1.0–7.5 s of the gap (half of its first segment): 0.15 + 6 × 0.3 m; the 1.5 s after
+        // its last image are bridged at the last velocity; nothing is lost.
+        assert!((odometry.camera_s - 6.5).abs() < 1e-9, "{odometry:?}");
+        assert!((odometry.bridged_s - 1.5).abs() < 1e-9 && odometry.lost_s == 0.0, "{odometry:?}");
+        let BodyMotion::Delta(d) = odometry.motion else { panic!("a delta") };
+        let ned = odometry.ned_from_body * d;
+        assert!((ned - Vector3::new(0.0, 0.08 + 1.95 + 0.6, 0.0)).norm() < 1e-5, "moved {ned:?} (NED)");
+        assert!((fuser.camera_s - 6.5).abs() < 1e-9 && (fuser.bridged_s - 8.0).abs() < 1e-9);
+        // A camera speed beyond max_speed_mps is refused; the next gap, without the camera, is bridged and lost.
+        fuser.on_camera_motion(9_300_000, 9_400_000, 0.0, [2.0, 0.0]);
+        assert_eq!(fuser.rejected.get("camera speed absurd"), Some(&1));
+        fuser.on_message(17_150_000, &heading(east));
+        let odometry = fuser.on_dvl_delta(17_200_000, Vector3::new(0.08, 0.0, 0.0), 0.2).expect("a sample");
+        assert_eq!((odometry.camera_s, odometry.bridged_s), (0.0, 5.0));
+        assert!((odometry.lost_s - 2.8).abs() < 1e-9);
     }
 }

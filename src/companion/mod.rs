@@ -33,7 +33,7 @@ use serde::Serialize;
 
 use self::encode::Autopilot;
 use self::health::AutopilotLink;
-use self::inputs::{InputFuser, InputParams};
+use self::inputs::{DvlDeadReckoning, InputFuser, InputParams};
 use self::publisher::LastUpdate;
 use self::startup::{Command, InFlight, OriginState};
 use crate::core::{Hippo3d, Params, ParamsError, StepOutput, ViewInput};
@@ -135,6 +135,8 @@ pub struct Companion {
     /// With a map loaded from an earlier dive: what to send before the fix.
     map: Option<MapParams>,
     fuser: InputFuser,
+    /// The DVL's own dead reckoning beside the SLAM, when kept ([`Self::keep_dvl_dead_reckoning`]).
+    dead_reckoning: Option<DvlDeadReckoning>,
     autopilot: Option<AutopilotLink>,
     started: bool,
     sequence: u8,
@@ -179,6 +181,8 @@ pub struct Drained {
     pub published: Vec<Published>,
     /// SLAM step outputs.
     pub steps: Vec<StepOutput>,
+    /// The DVL's own dead reckoning, when kept ([`Companion::keep_dvl_dead_reckoning`]): µs and `odom_from_body`.
+    pub dead_reckoning: Vec<(u64, Isometry3<f64>)>,
 }
 
 const US: f64 = 1e6;
@@ -202,6 +206,7 @@ impl Companion {
             slam: Hippo3d::new(slam)?,
             map: None,
             fuser: InputFuser::new(inputs),
+            dead_reckoning: None,
             params,
             options,
             autopilot: None,
@@ -279,6 +284,7 @@ impl Companion {
             events: std::mem::take(&mut self.events),
             published: std::mem::take(&mut self.published),
             steps: std::mem::take(&mut self.steps),
+            dead_reckoning: self.dead_reckoning.as_mut().map_or_else(Vec::new, DvlDeadReckoning::take),
         }
     }
 
@@ -369,6 +375,9 @@ impl Companion {
     }
 
     fn fuse(&mut self, t_us: u64, message: &MavMessage) {
+        if let Some(dead_reckoning) = &mut self.dead_reckoning {
+            dead_reckoning.on_message(t_us, message);
+        }
         let odometry = self.fuser.on_message(t_us, message);
         self.log_rejections(t_us);
         if let Some(odometry) = odometry {
@@ -557,6 +566,32 @@ impl Companion {
     /// The altitude above the seabed at `t_us`, when a downward rangefinder gives a fresh one, metres.
     pub fn altitude_m(&self, t_us: u64) -> Option<f64> {
         self.fuser.altitude_m(t_us)
+    }
+
+    /// Keeps the vehicle's own dead reckoning (DVL and attitude, no camera) beside the SLAM, from now on, for
+    /// comparison ([`Drained::dead_reckoning`]).
+    pub fn keep_dvl_dead_reckoning(&mut self) {
+        self.dead_reckoning = Some(DvlDeadReckoning::new(self.fuser.params().clone()));
+    }
+
+    /// The latest attitude as roll, pitch and yaw (ZYX Euler angles), radians; `None` before any.
+    pub fn attitude_rpy_rad(&self) -> Option<[f64; 3]> {
+        self.fuser.latest_attitude().map(|(_, q)| {
+            let (roll, pitch, yaw) = q.euler_angles();
+            [roll, pitch, yaw]
+        })
+    }
+
+    /// How long the DVL has been silent at `t_us` (since its last accepted delta), seconds; 0 before any.
+    pub fn dvl_silent_s(&self, t_us: u64) -> f64 {
+        self.fuser.dvl_silent_s(t_us).unwrap_or(0.0)
+    }
+
+    /// Takes the camera's motion from an image at `from_us` to one at `to_us`, as the two registered on the
+    /// seabed (heading change, radians; offset forward and starboard in the level body frame then, metres): it
+    /// fills the DVL gap it overlaps ([`InputFuser::on_camera_motion`]).
+    pub fn on_camera_motion(&mut self, from_us: u64, to_us: u64, heading_change_rad: f64, offset_m: [f64; 2]) {
+        self.fuser.on_camera_motion(from_us, to_us, heading_change_rad, offset_m);
     }
 
     /// The current reset counter.

@@ -394,6 +394,7 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
             depth_m: None,
             bridged_s: 0.0,
             lost_s: 0.0,
+            camera_s: 0.0,
         })?;
         for e in &out.events {
             if let MapEvent::LoopClosure { .. } = e {

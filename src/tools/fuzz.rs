@@ -80,6 +80,7 @@ pub fn map_file(data: &[u8]) {
             depth_m: Some(5.0),
             bridged_s: 0.0,
             lost_s: 0.0,
+            camera_s: 0.0,
         };
         if i % 3 == 0 {
             let _ = slam.add_view(ViewInput {

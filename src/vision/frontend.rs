@@ -2,6 +2,8 @@
 //! best-matching templates through the inverted index, checks them geometrically, and either recognises one or
 //! makes the image a new template. Its output is what the core's `add_view` takes.
 
+use std::f64::consts::PI;
+
 use opencv::core::{DMatch, Mat, Point2f, Vector, CV_32F, CV_8U};
 use opencv::features2d::BFMatcher;
 use opencv::prelude::*;
@@ -35,6 +37,65 @@ pub struct ViewObservation {
     /// … and, with the altitude, where the camera is from where the template was taken, in the level body frame
     /// then (forward, starboard), metres.
     pub offset_from_template_m: Option<[f64; 2]>,
+    /// While the DVL is silent: the camera's motion from the last image looked at or tracked, registered on the
+    /// seabed ([`ViewFrontEnd::track`]).
+    pub camera_motion: Option<CameraMotion>,
+}
+
+/// The camera's motion from one image to the next, as the two register on the seabed with the altitude.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CameraMotion {
+    /// The earlier image's time, µs.
+    pub from_us: u64,
+    /// The later image's time, µs.
+    pub to_us: u64,
+    /// The body's heading at the later image minus at the earlier, radians.
+    pub heading_change_rad: f64,
+    /// Where the camera is at the later image from where it was at the earlier, in the level body frame then
+    /// (forward, starboard), metres.
+    pub offset_m: [f64; 2],
+}
+
+/// What the odometry says when a frame is taken: what the front end needs to decide what to do with it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FrameOdometry {
+    /// Distance along the path (odometry), metres: the view gate.
+    pub distance_m: f64,
+    /// Altitude above the seabed, metres, if known: registrations on the seabed in metres.
+    pub altitude_m: Option<f64>,
+    /// How long the DVL has been silent (since its last delta), seconds: 0 while it reports.
+    pub dvl_silent_s: f64,
+    /// The attitude (roll, pitch, yaw: ZYX Euler angles, radians), if known: the turn between two tracked images,
+    /// and the tilt each was seen at.
+    pub attitude_rpy_rad: Option<[f64; 3]>,
+}
+
+impl FrameOdometry {
+    /// `distance_m` along the path, without altitude, the DVL reporting.
+    pub fn at(distance_m: f64) -> Self {
+        Self { distance_m, ..Self::default() }
+    }
+}
+
+/// What to do with a frame ([`ViewFrontEnd::frame_use`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameUse {
+    /// Look at it: match it to the templates, or make it one ([`ViewFrontEnd::process`]).
+    View,
+    /// Only register it on the last image, for the camera's motion through a DVL gap ([`ViewFrontEnd::track`]).
+    Track,
+    /// Nothing.
+    Skip,
+}
+
+/// The last image looked at or tracked: what the next one registers on.
+#[derive(Debug, Clone)]
+struct TrackedFrame {
+    t_us: u64,
+    geometry: Geometry,
+    image_size_px: [u32; 2],
+    altitude_m: Option<f64>,
+    attitude_rpy_rad: Option<[f64; 3]>,
 }
 
 impl ViewObservation {
@@ -141,6 +202,17 @@ pub struct ViewFrontEnd {
     matcher: BFMatcher,
     seabed: Option<SeabedCamera>,
     last_view: Option<(u64, f64)>,
+    last_frame: Option<TrackedFrame>,
+}
+
+/// The transform verification fits between the matched keypoints of two images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ImageModel {
+    /// A 2-D similarity: a revisit, seen from about where the template was taken.
+    Similarity,
+    /// A homography: two successive images of the (planar) seabed, which a camera pitched forward sees move in
+    /// perspective.
+    Homography,
 }
 
 /// What verification found between a query and a template: RANSAC inliers of one 2-D similarity, and the
@@ -176,6 +248,7 @@ impl ViewFrontEnd {
             vocabulary,
             params: params.clone(),
             last_view: None,
+            last_frame: None,
         })
     }
 
@@ -195,6 +268,90 @@ impl ViewFrontEnd {
                     || t_us.saturating_sub(t) as f64 * 1e-6 >= self.params.gate_interval_s
             }
         }
+    }
+
+    /// What to do with a frame taken at `t_us`: look at it when the view gate lets it through ([`Self::due`]);
+    /// else, while the DVL has been silent `vision.track_interval_s` and the last image looked at or tracked is at
+    /// least that old, track it (with `vision.motion_from_seabed`, a camera that sees the seabed, and the
+    /// altitude).
+    pub fn frame_use(&self, t_us: u64, odometry: &FrameOdometry) -> FrameUse {
+        if self.due(t_us, odometry.distance_m) {
+            return FrameUse::View;
+        }
+        let interval_s = self.params.track_interval_s;
+        let last_old = self.last_frame.as_ref().is_none_or(|f| t_us.saturating_sub(f.t_us) as f64 * 1e-6 >= interval_s);
+        if self.tracks() && odometry.altitude_m.is_some() && odometry.dvl_silent_s >= interval_s && last_old {
+            FrameUse::Track
+        } else {
+            FrameUse::Skip
+        }
+    }
+
+    /// Whether the camera's motion is measured (`vision.motion_from_seabed`, with a camera that sees the seabed).
+    fn tracks(&self) -> bool {
+        self.params.motion_from_seabed && self.seabed.is_some()
+    }
+
+    /// Registers an image taken at `t_us` on the last image looked at or tracked: the camera's motion between
+    /// them, when they share enough verified matches on the seabed and the altitude is known (only while the DVL
+    /// is silent: its motion is the DVL's otherwise). This image becomes the last.
+    pub fn track(
+        &mut self,
+        t_us: u64,
+        odometry: &FrameOdometry,
+        image: &Mat,
+    ) -> Result<Option<CameraMotion>, VisionError> {
+        let descriptors = self.extractor.descriptors(image)?;
+        let geometry = Geometry::of(&descriptors, self.params.verify_keypoints, self.descriptor_step());
+        self.motion_since_last(t_us, geometry, descriptors.image_size_px, odometry)
+    }
+
+    /// The camera's motion from the last image to this one (`geometry`, of an image of `image_size_px`, at
+    /// `t_us`), measured while the DVL is silent; this one becomes the last.
+    fn motion_since_last(
+        &mut self,
+        t_us: u64,
+        geometry: Geometry,
+        image_size_px: [u32; 2],
+        odometry: &FrameOdometry,
+    ) -> Result<Option<CameraMotion>, VisionError> {
+        if !self.tracks() {
+            return Ok(None);
+        }
+        let (altitude_m, attitude_rpy_rad) = (odometry.altitude_m, odometry.attitude_rpy_rad);
+        let last =
+            self.last_frame.replace(TrackedFrame { t_us, geometry, image_size_px, altitude_m, attitude_rpy_rad });
+        let (Some(seabed), Some(last)) = (self.seabed, last) else { return Ok(None) };
+        let now = self.last_frame.as_ref().expect("just set");
+        if odometry.dvl_silent_s < self.params.track_interval_s
+            || last.t_us >= t_us
+            || last.image_size_px != image_size_px
+        {
+            return Ok(None);
+        }
+        let verified = self.verify_under(&now.geometry, &last.geometry, ImageModel::Homography)?;
+        if verified.inliers < self.params.track_min_inliers {
+            return Ok(None);
+        }
+        // The turn from the attitude (a gyro's, better over a second than the images'), and the offset from the
+        // matches at that turn and both altitudes; without them, both from the matches.
+        let measured = match (attitude_rpy_rad, last.attitude_rpy_rad, altitude_m, last.altitude_m) {
+            (Some(now), Some(then), Some(h_now), Some(h_then)) => {
+                let turn = (now[2] - then[2] + PI).rem_euclid(std::f64::consts::TAU) - PI;
+                let tilts = [[now[0], now[1]], [then[0], then[1]]];
+                let offset = seabed.offset_at_turn(&verified.pairs, image_size_px, turn, [h_now, h_then], tilts);
+                offset.map(|o| (turn, o))
+            }
+            _ => seabed
+                .register(&verified.pairs, image_size_px, altitude_m)
+                .and_then(|r| Some((r.heading_change_rad, r.offset_m?))),
+        };
+        Ok(measured.map(|(heading_change_rad, offset_m)| CameraMotion {
+            from_us: last.t_us,
+            to_us: t_us,
+            heading_change_rad,
+            offset_m,
+        }))
     }
 
     /// Restarts the gate at a view looked at `t_us`, `distance_m` along the path.
@@ -222,17 +379,19 @@ impl ViewFrontEnd {
         })
     }
 
-    /// Looks at an image taken `altitude_m` above the seabed (if known): a recognised template, or a new one.
+    /// Looks at an image taken at `t_us`: a recognised template, or a new one; while the DVL is silent, with the
+    /// camera's motion from the last image ([`Self::track`]).
     pub fn process(
         &mut self,
         t_us: u64,
-        distance_m: f64,
-        altitude_m: Option<f64>,
+        odometry: &FrameOdometry,
         image: &Mat,
     ) -> Result<ViewObservation, VisionError> {
-        let features = ViewFeatures { altitude_m, ..self.features(image)? };
-        self.mark_processed(t_us, distance_m);
-        self.match_view(t_us, features)
+        let features = ViewFeatures { altitude_m: odometry.altitude_m, ..self.features(image)? };
+        self.mark_processed(t_us, odometry.distance_m);
+        let camera_motion =
+            self.motion_since_last(t_us, features.geometry.clone(), features.image_size_px, odometry)?;
+        Ok(ViewObservation { camera_motion, ..self.match_view(t_us, features)? })
     }
 
     fn descriptor_mat(&self, g: &Geometry) -> Result<Mat, VisionError> {
@@ -251,6 +410,12 @@ impl ViewFrontEnd {
     /// RANSAC inliers of the ratio-tested matches between two images under one 2-D similarity transform, with the
     /// inlier pairs.
     fn verify(&self, query: &Geometry, template: &Geometry) -> Result<Verified, VisionError> {
+        self.verify_under(query, template, ImageModel::Similarity)
+    }
+
+    /// RANSAC inliers of the ratio-tested matches between two images under one transform of `model`, with the
+    /// inlier pairs.
+    fn verify_under(&self, query: &Geometry, template: &Geometry, model: ImageModel) -> Result<Verified, VisionError> {
         let none = Verified { inliers: 0, pairs: Vec::new() };
         if query.len() < 3 || template.len() < 3 {
             return Ok(none);
@@ -274,17 +439,23 @@ impl ViewFrontEnd {
         let from: Vector<Point2f> = pairs.iter().map(|(p, _)| Point2f::new(p[0], p[1])).collect();
         let to: Vector<Point2f> = pairs.iter().map(|(_, r)| Point2f::new(r[0], r[1])).collect();
         let mut mask = Mat::default();
-        let model = opencv::calib3d::estimate_affine_partial_2d(
-            &from,
-            &to,
-            &mut mask,
-            opencv::calib3d::RANSAC,
-            self.params.ransac_px,
-            2000,
-            0.99,
-            10,
-        )?;
-        if model.empty() {
+        let fitted = match model {
+            ImageModel::Similarity => opencv::calib3d::estimate_affine_partial_2d(
+                &from,
+                &to,
+                &mut mask,
+                opencv::calib3d::RANSAC,
+                self.params.ransac_px,
+                2000,
+                0.99,
+                10,
+            )?,
+            ImageModel::Homography if pairs.len() >= 4 => {
+                opencv::calib3d::find_homography(&from, &to, &mut mask, opencv::calib3d::RANSAC, self.params.ransac_px)?
+            }
+            ImageModel::Homography => return Ok(none),
+        };
+        if fitted.empty() {
             return Ok(none);
         }
         let keep = mask.data_typed::<u8>()?;
@@ -329,6 +500,7 @@ impl ViewFrontEnd {
                     features,
                     heading_change_rad,
                     offset_from_template_m,
+                    camera_motion: None,
                 }
             }
             None => {
@@ -344,6 +516,7 @@ impl ViewFrontEnd {
                     features,
                     heading_change_rad: None,
                     offset_from_template_m: None,
+                    camera_motion: None,
                 }
             }
         })

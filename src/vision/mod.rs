@@ -137,6 +137,16 @@ pub struct VisionParams {
     /// … and when one rotation carries the matched points onto the template's on the plane within this RMS
     /// residual, relative to their RMS spread (matches that agree on no turn).
     pub seabed_max_residual: f64,
+    /// Measure the camera's motion between successive images on the seabed (with the altitude): while the DVL is
+    /// silent (bottom lock lost), it fills the gap in the odometry instead of a held velocity
+    /// (`uncertainty.camera_mps`).
+    pub motion_from_seabed: bool,
+    /// … while the DVL has been silent this long, a frame is tracked (registered on the last one) at most this
+    /// often, seconds.
+    pub track_interval_s: f64,
+    /// … and registered when at least this many matches verify (two successive images of one stretch of seabed:
+    /// fewer than a recognition needs, and the plane's residual checks them too).
+    pub track_min_inliers: u32,
     /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
     pub gate_distance_m: f64,
     /// … or this long has passed, seconds.
@@ -169,6 +179,9 @@ impl Default for VisionParams {
             heading_from_seabed: true,
             seabed_min_pitch_deg: 30.0,
             seabed_max_residual: 0.1,
+            motion_from_seabed: true,
+            track_interval_s: 0.5,
+            track_min_inliers: 10,
             gate_distance_m: 0.75,
             gate_interval_s: 5.0,
         }
@@ -198,6 +211,9 @@ impl VisionParams {
             check(key, v, (-90.0..=90.0).contains(&v), "must be in [-90, 90] degrees")?;
         }
         positive("vision.seabed_max_residual", self.seabed_max_residual)?;
+        positive("vision.track_interval_s", self.track_interval_s)?;
+        let n = self.track_min_inliers;
+        check("vision.track_min_inliers", n as f64, n >= 3, "must be at least 3 (a similarity needs 2 points)")?;
         for (key, v) in [
             ("vision.match_threshold", self.match_threshold),
             ("vision.candidate_threshold", self.candidate_threshold),

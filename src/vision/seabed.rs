@@ -42,6 +42,20 @@ struct PlaneFit {
 /// Fewest matched points for a heading.
 const MIN_POINTS: usize = 8;
 
+/// Farthest a point on the plane is used for an offset at a known turn, in heights of the camera.
+const NEAR: f64 = 4.0;
+
+/// The median of `values` (not empty), reordering them.
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    }
+}
+
 impl SeabedCamera {
     /// The camera of `vision.camera_*`, when `vision.heading_from_seabed` is on and the camera is pitched down at
     /// least `vision.seabed_min_pitch_deg` (one that looks ahead sees walls and water, not the seabed).
@@ -57,6 +71,12 @@ impl SeabedCamera {
     /// in the body's level frame (forward, starboard), in units of the camera's height; `None` at or above the
     /// horizon.
     pub fn ground(&self, p: [f32; 2], size_px: [u32; 2]) -> Option<[f64; 2]> {
+        self.ground_tilted(p, size_px, [0.0, 0.0])
+    }
+
+    /// [`Self::ground`] for a body rolled and pitched by `tilt_rad` (roll, pitch: the attitude's ZYX angles), in
+    /// the level frame of its heading (forward, starboard).
+    pub fn ground_tilted(&self, p: [f32; 2], size_px: [u32; 2], tilt_rad: [f64; 2]) -> Option<[f64; 2]> {
         let (w, h) = (f64::from(size_px[0]), f64::from(size_px[1]));
         let focal_px = w / 2.0 / self.tan_half_hfov;
         let right = (f64::from(p[0]) - w / 2.0) / focal_px;
@@ -64,11 +84,15 @@ impl SeabedCamera {
         let (s, c) = self.pitch_down_rad.sin_cos();
         // The ray in the body frame (forward, starboard, down): optical axis (c, 0, s), image right (0, 1, 0),
         // image down (−s, 0, c).
-        let ray_down = s + down * c;
-        if ray_down <= 1e-3 {
+        let body = [c - down * s, right, s + down * c];
+        // Level from body: R_y(pitch) · R_x(roll).
+        let ((sr, cr), (sp, cp)) = (tilt_rad[0].sin_cos(), tilt_rad[1].sin_cos());
+        let (y, z) = (cr * body[1] - sr * body[2], sr * body[1] + cr * body[2]);
+        let (x, z) = (cp * body[0] + sp * z, -sp * body[0] + cp * z);
+        if z <= 1e-3 {
             return None;
         }
-        Some([(c - down * s) / ray_down, right / ray_down])
+        Some([x / z, y / z])
     }
 
     /// The registration of matched keypoint pairs (query, template) of images of `size_px` on the seabed: the turn
@@ -90,6 +114,45 @@ impl SeabedCamera {
             [h_t * fit.template_mean[0] - h_q * rq[0], h_t * fit.template_mean[1] - h_q * rq[1]]
         });
         Some(SeabedRegistration { heading_change_rad: fit.heading_change_rad, offset_m })
+    }
+
+    /// Where the query's camera is from the template's, in the template's level body frame (forward, starboard),
+    /// metres, for matched keypoint pairs (query, template) of images of `size_px` taken `heights_m` (query,
+    /// template) above the seabed, the body rolled and pitched by `tilts_rad` (query, template: roll, pitch) and
+    /// turned by `turn_rad` between them (the attitude's own, which a gyro measures better over a second than the
+    /// images do): each pair puts the query's camera somewhere, and the median of the pairs within `NEAR` heights
+    /// of the camera is the offset (a far point's place on the plane moves most with the pitch). `None` with fewer
+    /// than eight such pairs.
+    pub fn offset_at_turn(
+        &self,
+        pairs: &[([f32; 2], [f32; 2])],
+        size_px: [u32; 2],
+        turn_rad: f64,
+        heights_m: [f64; 2],
+        tilts_rad: [[f64; 2]; 2],
+    ) -> Option<[f64; 2]> {
+        let [h_q, h_t] = heights_m;
+        let finite = turn_rad.is_finite() && tilts_rad.iter().flatten().all(|a| a.is_finite());
+        if !(finite && heights_m.iter().all(|h| h.is_finite() && *h > 0.0)) {
+            return None;
+        }
+        let (s, c) = turn_rad.sin_cos();
+        let near = |p: &[f64; 2]| p[0].hypot(p[1]) <= NEAR;
+        let (mut forward, mut starboard): (Vec<f64>, Vec<f64>) = pairs
+            .iter()
+            .filter_map(|&(q, t)| {
+                Some((self.ground_tilted(q, size_px, tilts_rad[0])?, self.ground_tilted(t, size_px, tilts_rad[1])?))
+            })
+            .filter(|(q, t)| near(q) && near(t))
+            .map(|(q, t)| {
+                let rq = [c * q[0] - s * q[1], s * q[0] + c * q[1]];
+                (h_t * t[0] - h_q * rq[0], h_t * t[1] - h_q * rq[1])
+            })
+            .unzip();
+        if forward.len() < MIN_POINTS {
+            return None;
+        }
+        Some([median(&mut forward), median(&mut starboard)])
     }
 
     /// The body's heading when the query was taken minus its heading when the template was, radians, from matched
@@ -211,6 +274,11 @@ mod tests {
             let miss = (got[0] - expected[0]).hypot(got[1] - expected[1]);
             assert!(miss < 1e-3, "turn {turn_deg}°: offset {got:?} m, expected {expected:?} m");
             assert_eq!(c.register(&p, SIZE, None).map(|r| r.offset_m), Some(None), "no altitude, no offset");
+            // Given the turn and both heights, each near pair places the query alike.
+            let level = [[0.0; 2]; 2];
+            let at_turn = c.offset_at_turn(&p, SIZE, turn_deg.to_radians(), heights, level).expect("near points");
+            let miss = (at_turn[0] - expected[0]).hypot(at_turn[1] - expected[1]);
+            assert!(miss < 1e-3, "turn {turn_deg}°: offset {at_turn:?} m at the known turn, expected {expected:?} m");
         }
     }
 
