@@ -312,7 +312,8 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
 fn frames_tracked_through_a_dvl_gap_measure_the_vehicles_motion() {
     let frames = list_frames(&dive().join("frames")).unwrap();
     let truth = truth();
-    let mut front = ViewFrontEnd::from_params(&VisionParams::default()).unwrap();
+    let params = VisionParams { motion_from_seabed: true, ..Default::default() };
+    let mut front = ViewFrontEnd::from_params(&params).unwrap();
     let reporting = FrameOdometry { altitude_m: Some(2.5), ..FrameOdometry::default() };
     let silent = FrameOdometry { dvl_silent_s: 3.0, ..reporting };
     // The first long side, after the start: 15 s of straight travel north.

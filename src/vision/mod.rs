@@ -139,7 +139,8 @@ pub struct VisionParams {
     pub seabed_max_residual: f64,
     /// Measure the camera's motion between successive images on the seabed (with the altitude): while the DVL is
     /// silent (bottom lock lost), it fills the gap in the odometry instead of a held velocity
-    /// (`uncertainty.camera_mps`).
+    /// (`uncertainty.camera_mps`). Off by default until more dives are measured: on the development reef dives it
+    /// made the ratio 0.428 → 0.519 (seed 1) and 0.500 → 0.245 (seed 2).
     pub motion_from_seabed: bool,
     /// … while the DVL has been silent this long, a frame is tracked (registered on the last one) at most this
     /// often, seconds.
@@ -179,7 +180,7 @@ impl Default for VisionParams {
             heading_from_seabed: true,
             seabed_min_pitch_deg: 30.0,
             seabed_max_residual: 0.1,
-            motion_from_seabed: true,
+            motion_from_seabed: false,
             track_interval_s: 0.5,
             track_min_inliers: 10,
             gate_distance_m: 0.75,
