@@ -482,6 +482,7 @@ pub fn replay(
                 altitude_m: companion.altitude_m(*frame_us),
                 dvl_silent_s: companion.dvl_silent_s(*frame_us),
                 attitude_rpy_rad: companion.attitude_rpy_rad(),
+                position_m: companion.odometry_position_m(*frame_us),
             };
             let frame_use = front.frame_use(*frame_us, &odometry);
             if frame_use == FrameUse::Skip {

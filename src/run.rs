@@ -128,6 +128,10 @@ struct VisionOdometry {
     dvl_us: AtomicU64,
     /// The attitude's roll, pitch and yaw, radians, f64 bits (NaN: none yet).
     attitude_rpy_rad: [AtomicU64; 3],
+    /// The odometry's position (NED, metres) at `position_us` and its velocity (m/s), f64 bits (NaN: none).
+    position_m: [AtomicU64; 3],
+    velocity_mps: [AtomicU64; 3],
+    position_us: AtomicU64,
 }
 
 impl VisionOdometry {
@@ -137,6 +141,9 @@ impl VisionOdometry {
             altitude_m: AtomicU64::new(f64::NAN.to_bits()),
             dvl_us: AtomicU64::new(u64::MAX),
             attitude_rpy_rad: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+            position_m: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+            velocity_mps: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+            position_us: AtomicU64::new(0),
         }
     }
 
@@ -146,9 +153,15 @@ impl VisionOdometry {
         self.altitude_m.store(altitude_m.to_bits(), Ordering::Relaxed);
         self.dvl_us.store(companion.fuser().last_dvl_us().unwrap_or(u64::MAX), Ordering::Relaxed);
         let rpy = companion.attitude_rpy_rad().unwrap_or([f64::NAN; 3]);
-        for (stored, angle) in self.attitude_rpy_rad.iter().zip(rpy) {
-            stored.store(angle.to_bits(), Ordering::Relaxed);
+        let position = companion.odometry_position_m(now_us).unwrap_or([f64::NAN; 3]);
+        let velocity = companion.odometry_velocity_mps().unwrap_or([f64::NAN; 3]);
+        let stores = [(&self.attitude_rpy_rad, rpy), (&self.position_m, position), (&self.velocity_mps, velocity)];
+        for (stored, values) in stores {
+            for (s, v) in stored.iter().zip(values) {
+                s.store(v.to_bits(), Ordering::Relaxed);
+            }
         }
+        self.position_us.store(now_us, Ordering::Relaxed);
     }
 
     /// What the odometry says at a frame taken at `t_us`.
@@ -158,10 +171,23 @@ impl VisionOdometry {
             distance_m: f64::from_bits(self.distance_m.load(Ordering::Relaxed)),
             altitude_m: Some(f64::from_bits(self.altitude_m.load(Ordering::Relaxed))).filter(|a| a.is_finite()),
             dvl_silent_s: if dvl_us == u64::MAX { 0.0 } else { t_us.saturating_sub(dvl_us) as f64 * 1e-6 },
-            attitude_rpy_rad: Some(self.attitude_rpy_rad.each_ref().map(|a| f64::from_bits(a.load(Ordering::Relaxed))))
-                .filter(|rpy| rpy.iter().all(|a| a.is_finite())),
+            attitude_rpy_rad: load(&self.attitude_rpy_rad),
+            position_m: self.position_at(t_us),
         }
     }
+
+    /// The odometry's position at `t_us`, from the stored one moved by its velocity (at most a second).
+    fn position_at(&self, t_us: u64) -> Option<[f64; 3]> {
+        let dt_s = (t_us as f64 - self.position_us.load(Ordering::Relaxed) as f64) * 1e-6;
+        let (p, v) = (load(&self.position_m)?, load(&self.velocity_mps)?);
+        (dt_s.abs() <= 1.0).then(|| std::array::from_fn(|i| p[i] + v[i] * dt_s))
+    }
+}
+
+/// Three f64 stored as bits; `None` when any is not finite.
+fn load(values: &[AtomicU64; 3]) -> Option<[f64; 3]> {
+    Some(values.each_ref().map(|a| f64::from_bits(a.load(Ordering::Relaxed))))
+        .filter(|v| v.iter().all(|a| a.is_finite()))
 }
 
 /// The camera and vision threads: the camera thread reads frames and stamps them on arrival; the vision thread

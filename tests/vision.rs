@@ -305,36 +305,48 @@ fn sift_descriptors_kept_for_verification_are_rounded_to_the_step_and_still_veri
     assert!(inliers_4 >= least, "inliers {inliers_1} as extracted, {inliers_4} rounded to 4 (at least {least})");
 }
 
-/// While the DVL is silent, frames that the view gate leaves out are tracked: each is registered on the last, and
-/// the camera's motion between them, on the seabed with the altitude, is the vehicle's (the revisit dive flies
-/// 2.5 m above a flat seabed at 0.5 m/s, one frame a second).
+/// While the DVL reports, the frames that the view gate leaves out are still registered on the last one, and the
+/// points they share are triangulated from the DVL's motion; while it is silent, each frame is located on those
+/// points, and the camera's motion between them is the vehicle's (the revisit dive flies 2.5 m above a flat seabed
+/// at 0.5 m/s, one frame a second).
 #[test]
 fn frames_tracked_through_a_dvl_gap_measure_the_vehicles_motion() {
+    use hippo3d::vision::frontend::FrameUse;
     let frames = list_frames(&dive().join("frames")).unwrap();
     let truth = truth();
-    let params = VisionParams { motion_from_seabed: true, ..Default::default() };
-    let mut front = ViewFrontEnd::from_params(&params).unwrap();
-    let reporting = FrameOdometry { altitude_m: Some(2.5), ..FrameOdometry::default() };
-    let silent = FrameOdometry { dvl_silent_s: 3.0, ..reporting };
-    // The first long side, after the start: 15 s of straight travel north.
+    let mut front = ViewFrontEnd::from_params(&VisionParams::default()).unwrap();
+    let mut off = ViewFrontEnd::from_params(&VisionParams { motion_from_camera: false, ..Default::default() }).unwrap();
+    // The DVL's odometry at a frame: the true position while it reports (silent 0 s), none in a gap.
+    let at = |t: u64, dvl_silent_s: f64| FrameOdometry {
+        altitude_m: Some(2.5),
+        dvl_silent_s,
+        attitude_rpy_rad: Some(attitude_at(t)),
+        position_m: (dvl_silent_s == 0.0).then(|| {
+            let p = pose_at(&truth, t);
+            [p.0, p.1, 0.0]
+        }),
+        ..FrameOdometry::default()
+    };
+    let take = |front: &mut ViewFrontEnd, t: u64, odometry: &FrameOdometry, path| {
+        let image = read_image(path).unwrap();
+        match front.frame_use(t, odometry) {
+            FrameUse::Track => front.track(t, odometry, &image).unwrap(),
+            FrameUse::View => front.process(t, odometry, &image).unwrap().camera_motion,
+            FrameUse::Skip => panic!("a frame 1 s after the last is registered"),
+        }
+    };
+    // The first long side, after the start: 5 s of the DVL reporting, then 15 s of it silent, straight north.
+    for (t, path) in &frames[3..8] {
+        assert_eq!(take(&mut front, *t, &at(*t, 0.0), path), None, "the DVL measures the motion");
+    }
     let (t0, p0) = &frames[3];
-    let reporting = FrameOdometry { attitude_rpy_rad: Some(attitude_at(*t0)), ..reporting };
-    front.process(*t0, &reporting, &read_image(p0).unwrap()).unwrap();
-    use hippo3d::vision::frontend::FrameUse;
-    assert_eq!(front.frame_use(frames[4].0, &reporting), FrameUse::Skip, "the DVL reports: not tracked");
-    assert_eq!(front.frame_use(frames[4].0, &FrameOdometry { altitude_m: None, ..silent }), FrameUse::Skip);
+    off.process(*t0, &at(*t0, 0.0), &read_image(p0).unwrap()).unwrap();
+    assert_eq!(off.frame_use(frames[4].0, &at(frames[4].0, 3.0)), FrameUse::Skip, "vision.motion_from_camera off");
     // The camera's motion less the truth's, summed (north, east, metres), and the distance it spans.
     let (mut north, mut east, mut travelled) = (0.0, 0.0, 0.0);
     let (mut worst_m, mut missed): (f64, usize) = (0.0, 0);
-    for (t, path) in &frames[4..19] {
-        // A frame the view gate lets through is looked at, and measures the motion as well.
-        let image = read_image(path).unwrap();
-        let silent = FrameOdometry { attitude_rpy_rad: Some(attitude_at(*t)), ..silent };
-        let motion = match front.frame_use(*t, &silent) {
-            FrameUse::Track => front.track(*t, &silent, &image).unwrap(),
-            FrameUse::View => front.process(*t, &silent, &image).unwrap().camera_motion,
-            FrameUse::Skip => panic!("a frame 1 s after the last is tracked"),
-        };
+    for (t, path) in &frames[8..23] {
+        let motion = take(&mut front, *t, &at(*t, 3.0), path);
         let Some(motion) = motion else {
             missed += 1;
             continue;

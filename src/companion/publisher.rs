@@ -13,6 +13,9 @@ use crate::core::MapEvent;
 /// The latest attitude propagates the estimate while it is at most this old, seconds (else the last SLAM update's).
 const MAX_ATTITUDE_AGE_S: f64 = 1.0;
 
+/// The odometry's position is moved by the last velocity to a time at most this far from its update, seconds.
+const MAX_POSITION_EXTRAPOLATION_S: f64 = 1.0;
+
 /// What the last SLAM update said, for propagation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct LastUpdate {
@@ -114,6 +117,25 @@ impl Companion {
             return Err("too uncertain");
         }
         Ok((pose, sigma, u.yaw_sigma_rad))
+    }
+
+    /// The body's position in the odometry frame (NED, metres) at `t_us`: the last SLAM update's, moved by the
+    /// last DVL velocity to `t_us` (before or after it, at most `MAX_POSITION_EXTRAPOLATION_S`); `None` before any, or when
+    /// the last update is older. (Whether the DVL measured it is the caller's to judge: a gap's is not.)
+    pub fn odometry_position_m(&self, t_us: u64) -> Option<[f64; 3]> {
+        let u = self.last_update?;
+        let dt_s = (t_us as f64 - u.t_us as f64) / US;
+        if dt_s.abs() > MAX_POSITION_EXTRAPOLATION_S {
+            return None;
+        }
+        let position = u.odom_from_body.translation.vector + Vector3::from(self.odometry_velocity_mps()?) * dt_s;
+        position.iter().all(|v| v.is_finite()).then(|| position.into())
+    }
+
+    /// The last DVL velocity in the odometry frame (NED, m/s), at the last SLAM update's attitude.
+    pub fn odometry_velocity_mps(&self) -> Option<[f64; 3]> {
+        let u = self.last_update?;
+        Some((u.odom_from_body.rotation * self.fuser.last_velocity_body()?).into())
     }
 
     fn output_period_us(&self) -> u64 {

@@ -4,6 +4,8 @@
 
 use std::f64::consts::PI;
 
+use nalgebra::{UnitQuaternion, Vector3};
+
 use opencv::core::{DMatch, Mat, Point2f, Vector, CV_32F, CV_8U};
 use opencv::features2d::BFMatcher;
 use opencv::prelude::*;
@@ -12,6 +14,7 @@ use serde::Serialize;
 use super::bow::{BowVector, TemplateStore};
 use super::features::{Descriptors, FeatureExtractor};
 use super::seabed::SeabedCamera;
+use super::structure::{Correspondence, MountedCamera, Placement, StructureLimits};
 use super::vocabulary::Vocabulary;
 use super::{Detector, VisionError, VisionParams};
 use crate::core::ViewInput;
@@ -37,12 +40,13 @@ pub struct ViewObservation {
     /// … and, with the altitude, where the camera is from where the template was taken, in the level body frame
     /// then (forward, starboard), metres.
     pub offset_from_template_m: Option<[f64; 2]>,
-    /// While the DVL is silent: the camera's motion from the last image looked at or tracked, registered on the
-    /// seabed ([`ViewFrontEnd::track`]).
+    /// While the DVL is silent: the camera's motion from the last image looked at or tracked
+    /// ([`ViewFrontEnd::track`]).
     pub camera_motion: Option<CameraMotion>,
 }
 
-/// The camera's motion from one image to the next, as the two register on the seabed with the altitude.
+/// The camera's motion from one image to the next: the later located on the scene's points that the earlier saw
+/// (triangulated from the DVL's motion before the gap), or the two registered on the seabed with the altitude.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct CameraMotion {
     /// The earlier image's time, µs.
@@ -68,6 +72,9 @@ pub struct FrameOdometry {
     /// The attitude (roll, pitch, yaw: ZYX Euler angles, radians), if known: the turn between two tracked images,
     /// and the tilt each was seen at.
     pub attitude_rpy_rad: Option<[f64; 3]>,
+    /// The body's position in the odometry frame (NED, metres) at the frame's time, while the DVL measures the
+    /// motion: the baseline that gives the scene's points their metres.
+    pub position_m: Option<[f64; 3]>,
 }
 
 impl FrameOdometry {
@@ -88,6 +95,11 @@ pub enum FrameUse {
     Skip,
 }
 
+/// odom_from_body of an attitude (roll, pitch, yaw: ZYX Euler angles, radians).
+fn rotation(rpy: [f64; 3]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2])
+}
+
 /// The last image looked at or tracked: what the next one registers on.
 #[derive(Debug, Clone)]
 struct TrackedFrame {
@@ -96,6 +108,34 @@ struct TrackedFrame {
     image_size_px: [u32; 2],
     altitude_m: Option<f64>,
     attitude_rpy_rad: Option<[f64; 3]>,
+    /// Where it was taken, and what placed it there.
+    placement: Option<(Placement, PlacedBy)>,
+    /// Its keypoints' points of the scene, in its body frame from the camera's centre, metres (by keypoint index;
+    /// empty without any).
+    points: Vec<Option<Vector3<f64>>>,
+}
+
+/// What placed an image in the odometry frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum PlacedBy {
+    /// The DVL's dead reckoning.
+    Dvl,
+    /// The camera's motion from the image before it (through a DVL gap): a chain of its own, not the DVL's
+    /// (which lost the gap's motion), so no point is triangulated between the two.
+    Camera,
+}
+
+impl TrackedFrame {
+    /// The placement when it was placed by `by`.
+    fn placed_by(&self, by: PlacedBy) -> Option<Placement> {
+        self.placement.filter(|(_, b)| *b == by).map(|(p, _)| p)
+    }
+
+    /// Its point of keypoint `i`, in the odometry frame's axes from its camera's centre.
+    fn point(&self, i: usize) -> Option<Vector3<f64>> {
+        let (placement, _) = self.placement?;
+        Some(placement.odom_from_body * self.points.get(i).copied().flatten()?)
+    }
 }
 
 impl ViewObservation {
@@ -201,6 +241,7 @@ pub struct ViewFrontEnd {
     geometry: Vec<Geometry>,
     matcher: BFMatcher,
     seabed: Option<SeabedCamera>,
+    camera: MountedCamera,
     last_view: Option<(u64, f64)>,
     last_frame: Option<TrackedFrame>,
 }
@@ -245,6 +286,7 @@ impl ViewFrontEnd {
             geometry: Vec::new(),
             matcher: BFMatcher::new(norm, false)?,
             seabed: SeabedCamera::from_params(params),
+            camera: MountedCamera::new(params.camera_hfov_deg, params.camera_pitch_down_deg),
             vocabulary,
             params: params.clone(),
             last_view: None,
@@ -272,29 +314,22 @@ impl ViewFrontEnd {
 
     /// What to do with a frame taken at `t_us`: look at it when the view gate lets it through ([`Self::due`]);
     /// else, while the DVL has been silent `vision.track_interval_s` and the last image looked at or tracked is at
-    /// least that old, track it (with `vision.motion_from_seabed`, a camera that sees the seabed, and the
-    /// altitude).
+    /// least that old, track it (with `vision.motion_from_camera`).
     pub fn frame_use(&self, t_us: u64, odometry: &FrameOdometry) -> FrameUse {
         if self.due(t_us, odometry.distance_m) {
             return FrameUse::View;
         }
         let interval_s = self.params.track_interval_s;
         let last_old = self.last_frame.as_ref().is_none_or(|f| t_us.saturating_sub(f.t_us) as f64 * 1e-6 >= interval_s);
-        if self.tracks() && odometry.altitude_m.is_some() && odometry.dvl_silent_s >= interval_s && last_old {
+        if self.params.motion_from_camera && last_old {
             FrameUse::Track
         } else {
             FrameUse::Skip
         }
     }
 
-    /// Whether the camera's motion is measured (`vision.motion_from_seabed`, with a camera that sees the seabed).
-    fn tracks(&self) -> bool {
-        self.params.motion_from_seabed && self.seabed.is_some()
-    }
-
-    /// Registers an image taken at `t_us` on the last image looked at or tracked: the camera's motion between
-    /// them, when they share enough verified matches on the seabed and the altitude is known (only while the DVL
-    /// is silent: its motion is the DVL's otherwise). This image becomes the last.
+    /// Registers an image taken at `t_us` on the last image looked at or tracked: while the DVL is silent, the
+    /// camera's motion between them ([`Self::motion_since_last`]). This image becomes the last.
     pub fn track(
         &mut self,
         t_us: u64,
@@ -307,7 +342,10 @@ impl ViewFrontEnd {
     }
 
     /// The camera's motion from the last image to this one (`geometry`, of an image of `image_size_px`, at
-    /// `t_us`), measured while the DVL is silent; this one becomes the last.
+    /// `t_us`), measured while the DVL is silent; this one becomes the last. While the DVL reports, the keypoints
+    /// the two share are triangulated from its motion; while it is silent, this image is located on the last
+    /// one's points at the attitude's rotation, and triangulates its own from there; without such points, the two
+    /// are registered on the seabed plane with the altitude.
     fn motion_since_last(
         &mut self,
         t_us: u64,
@@ -315,43 +353,199 @@ impl ViewFrontEnd {
         image_size_px: [u32; 2],
         odometry: &FrameOdometry,
     ) -> Result<Option<CameraMotion>, VisionError> {
-        if !self.tracks() {
+        if !self.params.motion_from_camera {
             return Ok(None);
         }
+        let silent = odometry.dvl_silent_s >= self.params.track_interval_s;
         let (altitude_m, attitude_rpy_rad) = (odometry.altitude_m, odometry.attitude_rpy_rad);
-        let last =
-            self.last_frame.replace(TrackedFrame { t_us, geometry, image_size_px, altitude_m, attitude_rpy_rad });
-        let (Some(seabed), Some(last)) = (self.seabed, last) else { return Ok(None) };
-        let now = self.last_frame.as_ref().expect("just set");
-        if odometry.dvl_silent_s < self.params.track_interval_s
-            || last.t_us >= t_us
-            || last.image_size_px != image_size_px
-        {
+        let measured = match (silent, odometry.position_m, attitude_rpy_rad) {
+            (false, Some(p), Some(rpy)) => {
+                Some((Placement { centre_m: p.into(), odom_from_body: rotation(rpy) }, PlacedBy::Dvl))
+            }
+            _ => None,
+        };
+        let mut now = TrackedFrame {
+            t_us,
+            geometry,
+            image_size_px,
+            altitude_m,
+            attitude_rpy_rad,
+            placement: measured,
+            points: Vec::new(),
+        };
+        let motion = match self.last_frame.take() {
+            Some(last) if last.t_us < t_us && last.image_size_px == image_size_px => {
+                self.register_on(&last, &mut now, silent)?
+            }
+            _ => None,
+        };
+        self.last_frame = Some(now);
+        Ok(motion)
+    }
+
+    /// How triangulation and location judge a point (`vision.track_*`).
+    fn structure_limits(&self) -> StructureLimits {
+        StructureLimits {
+            min_parallax_rad: self.params.track_min_parallax_deg.to_radians(),
+            max_error_px: self.params.track_max_error_px,
+            max_range_m: self.params.track_max_range_m,
+        }
+    }
+
+    /// [`Self::motion_since_last`] of `now` on `last`: places `now` and gives it its points.
+    fn register_on(
+        &self,
+        last: &TrackedFrame,
+        now: &mut TrackedFrame,
+        silent: bool,
+    ) -> Result<Option<CameraMotion>, VisionError> {
+        let pairs = self.correspondences(&now.geometry, &last.geometry)?;
+        let size = (now.image_size_px, now.geometry.len());
+        let limits = self.structure_limits();
+        let attitude_sigma_rad = self.params.track_attitude_sigma_deg.to_radians();
+        if let (Some(then), Some(measured)) = (last.placed_by(PlacedBy::Dvl), now.placed_by(PlacedBy::Dvl)) {
+            let turned = self.camera.refine_turn(&then, &measured, &pairs, size.0, (&limits, attitude_sigma_rad));
+            let here = Placement { odom_from_body: turned, ..measured };
+            now.placement = Some((here, PlacedBy::Dvl));
+            now.points = self.points_from(last, (&then, &here), &pairs, size, false);
+            if tracing::enabled!(tracing::Level::TRACE) {
+                let seen: Vec<_> = pairs.iter().filter_map(|p| Some((last.point(p.earlier)?, p.later_px))).collect();
+                let located = self.camera.locate(&here.odom_from_body, &seen, size.0, &self.structure_limits(), 10);
+                tracing::trace!(
+                    "dvl {} µs from {} µs: baseline {:?}, located {:?}, {} points now",
+                    now.t_us,
+                    last.t_us,
+                    (here.centre_m - then.centre_m).as_slice(),
+                    located.map(|(c, n)| (c.as_slice().to_vec(), n)),
+                    now.points.iter().flatten().count()
+                );
+            }
             return Ok(None);
         }
-        let verified = self.verify_under(&now.geometry, &last.geometry, ImageModel::Homography)?;
+        if !silent {
+            return Ok(None);
+        }
+        let Some(then) = last.placement.map(|(p, _)| p) else { return self.on_seabed(last, now, &pairs) };
+        let Some(rpy) = now.attitude_rpy_rad else { return Ok(None) };
+        let here_rotation = rotation(rpy);
+        let seen: Vec<_> = pairs.iter().filter_map(|p| Some((last.point(p.earlier)?, p.later_px))).collect();
+        let min_points = self.params.track_min_inliers as usize;
+        let locate = |rotation: &UnitQuaternion<f64>| self.camera.locate(rotation, &seen, size.0, &limits, min_points);
+        // Located at the attitude's turn, the turn refined on the images from there, and located again at it.
+        let located = locate(&here_rotation).and_then(|(offset, _)| {
+            let guess = Placement { centre_m: then.centre_m + offset, odom_from_body: here_rotation };
+            let turned = self.camera.refine_turn(&then, &guess, &pairs, size.0, (&limits, attitude_sigma_rad));
+            locate(&turned).map(|(offset, n)| (offset, n, turned))
+        });
+        tracing::trace!("locate {} µs: {:?}", now.t_us, located.map(|(c, n, _)| (c.as_slice().to_vec(), n)));
+        let Some((offset, _, turned)) = located else { return self.on_seabed(last, now, &pairs) };
+        let here = Placement { centre_m: then.centre_m + offset, odom_from_body: turned };
+        now.placement = Some((here, PlacedBy::Camera));
+        now.points = self.points_from(last, (&then, &here), &pairs, size, true);
+        let motion = self.motion_between(last, now, &then, &here);
+        tracing::debug!(
+            "located {} µs on {} of {} points (from {} µs): {:?} m, {} points now",
+            now.t_us,
+            seen.len(),
+            last.points.iter().flatten().count(),
+            last.t_us,
+            motion.offset_m,
+            now.points.iter().flatten().count()
+        );
+        Ok(Some(motion))
+    }
+
+    /// The camera's motion from `last` (placed at `then`) to `now` (placed at `here`).
+    fn motion_between(
+        &self,
+        last: &TrackedFrame,
+        now: &TrackedFrame,
+        then: &Placement,
+        here: &Placement,
+    ) -> CameraMotion {
+        let yaw_then = then.odom_from_body.euler_angles().2;
+        let turn = here.odom_from_body.euler_angles().2 - yaw_then;
+        let level = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw_then) * (here.centre_m - then.centre_m);
+        CameraMotion {
+            from_us: last.t_us,
+            to_us: now.t_us,
+            heading_change_rad: (turn + PI).rem_euclid(std::f64::consts::TAU) - PI,
+            offset_m: [level.x, level.y],
+        }
+    }
+
+    /// The points of `now` (placed at `here`) from `last` (placed at `then`): those the two images triangulate,
+    /// and `last`'s own that `now` sees where they should be. Placed by the DVL, a fresh triangulation wins (its
+    /// baseline is measured); placed by the camera, `last`'s point wins: it keeps the metres the DVL gave it
+    /// before the gap, where a point triangulated on a located baseline inherits that baseline's error, and
+    /// errors so inherited, image after image, add up.
+    fn points_from(
+        &self,
+        last: &TrackedFrame,
+        (then, here): (&Placement, &Placement),
+        pairs: &[Correspondence],
+        (size, keypoints): ([u32; 2], usize),
+        kept_first: bool,
+    ) -> Vec<Option<Vector3<f64>>> {
+        let limits = self.structure_limits();
+        let triangulated = self.camera.triangulate(then, here, pairs, size, &limits);
+        let from_here = here.odom_from_body.inverse();
+        let moved = here.centre_m - then.centre_m;
+        let kept = pairs.iter().filter_map(|p| {
+            let x = from_here * (last.point(p.earlier)? - moved);
+            let px = self.camera.pixel(&x, size)?;
+            let error_px = f64::from(px[0] - p.later_px[0]).hypot(f64::from(px[1] - p.later_px[1]));
+            (error_px <= limits.max_error_px).then_some((p.later, x))
+        });
+        let mut points = vec![None; keypoints];
+        let mut fill = |(i, x): (usize, Vector3<f64>)| {
+            if let Some(slot) = points.get_mut(i).filter(|s| s.is_none()) {
+                *slot = Some(x);
+            }
+        };
+        if kept_first {
+            kept.for_each(&mut fill);
+            triangulated.into_iter().for_each(fill);
+        } else {
+            triangulated.into_iter().for_each(&mut fill);
+            kept.for_each(fill);
+        }
+        points
+    }
+
+    /// The seabed plane's registration of `now` on `last` (without points to locate it on), while the DVL is
+    /// silent: the turn from the attitude, the offset from the matches at both altitudes. `now` is placed from
+    /// `last` by it (when `last` was placed), so that the images after it can triangulate.
+    fn on_seabed(
+        &self,
+        last: &TrackedFrame,
+        now: &mut TrackedFrame,
+        pairs: &[Correspondence],
+    ) -> Result<Option<CameraMotion>, VisionError> {
+        let known = (self.seabed, now.attitude_rpy_rad, last.attitude_rpy_rad, now.altitude_m, last.altitude_m);
+        let (Some(seabed), Some(now_rpy), Some(then_rpy), Some(h_now), Some(h_then)) = known else { return Ok(None) };
+        let pixels: Vec<_> = pairs.iter().map(|p| (p.later_px, p.earlier_px)).collect();
+        let verified = self.inliers_under(pixels, ImageModel::Homography)?;
         if verified.inliers < self.params.track_min_inliers {
             return Ok(None);
         }
-        // The turn from the attitude (a gyro's, better over a second than the images'), and the offset from the
-        // matches at that turn and both altitudes; without them, both from the matches.
-        let measured = match (attitude_rpy_rad, last.attitude_rpy_rad, altitude_m, last.altitude_m) {
-            (Some(now), Some(then), Some(h_now), Some(h_then)) => {
-                let turn = (now[2] - then[2] + PI).rem_euclid(std::f64::consts::TAU) - PI;
-                let tilts = [[now[0], now[1]], [then[0], then[1]]];
-                let offset = seabed.offset_at_turn(&verified.pairs, image_size_px, turn, [h_now, h_then], tilts);
-                offset.map(|o| (turn, o))
-            }
-            _ => seabed
-                .register(&verified.pairs, image_size_px, altitude_m)
-                .and_then(|r| Some((r.heading_change_rad, r.offset_m?))),
+        let turn = (now_rpy[2] - then_rpy[2] + PI).rem_euclid(std::f64::consts::TAU) - PI;
+        let tilts = [[now_rpy[0], now_rpy[1]], [then_rpy[0], then_rpy[1]]];
+        let Some(offset_m) = seabed.offset_at_turn(&verified.pairs, now.image_size_px, turn, [h_now, h_then], tilts)
+        else {
+            return Ok(None);
         };
-        Ok(measured.map(|(heading_change_rad, offset_m)| CameraMotion {
-            from_us: last.t_us,
-            to_us: t_us,
-            heading_change_rad,
-            offset_m,
-        }))
+        if let Some((then, _)) = last.placement {
+            let level = Vector3::new(offset_m[0], offset_m[1], h_then - h_now);
+            let here = Placement {
+                centre_m: then.centre_m + UnitQuaternion::from_euler_angles(0.0, 0.0, then_rpy[2]) * level,
+                odom_from_body: rotation(now_rpy),
+            };
+            now.placement = Some((here, PlacedBy::Camera));
+            now.points = self.points_from(last, (&then, &here), pairs, (now.image_size_px, now.geometry.len()), true);
+        }
+        tracing::debug!("on the seabed {} µs (from {} µs): {offset_m:?} m", now.t_us, last.t_us);
+        Ok(Some(CameraMotion { from_us: last.t_us, to_us: now.t_us, heading_change_rad: turn, offset_m }))
     }
 
     /// Restarts the gate at a view looked at `t_us`, `distance_m` along the path.
@@ -416,9 +610,14 @@ impl ViewFrontEnd {
     /// RANSAC inliers of the ratio-tested matches between two images under one transform of `model`, with the
     /// inlier pairs.
     fn verify_under(&self, query: &Geometry, template: &Geometry, model: ImageModel) -> Result<Verified, VisionError> {
-        let none = Verified { inliers: 0, pairs: Vec::new() };
+        let pairs = self.correspondences(query, template)?;
+        self.inliers_under(pairs.iter().map(|p| (p.later_px, p.earlier_px)).collect(), model)
+    }
+
+    /// The ratio-tested matches of the query's keypoints (`later`) among the template's (`earlier`).
+    fn correspondences(&self, query: &Geometry, template: &Geometry) -> Result<Vec<Correspondence>, VisionError> {
         if query.len() < 3 || template.len() < 3 {
-            return Ok(none);
+            return Ok(Vec::new());
         }
         let (q, t) = (self.descriptor_mat(query)?, self.descriptor_mat(template)?);
         let mut knn = Vector::<Vector<DMatch>>::new();
@@ -430,9 +629,20 @@ impl ViewFrontEnd {
             }
             let (a, b) = (pair.get(0)?, pair.get(1)?);
             if (a.distance as f64) < self.params.ratio_test * b.distance as f64 {
-                pairs.push((query.points[a.query_idx as usize], template.points[a.train_idx as usize]));
+                let (later, earlier) = (a.query_idx as usize, a.train_idx as usize);
+                let (Some(later_px), Some(earlier_px)) = (query.points.get(later), template.points.get(earlier)) else {
+                    continue;
+                };
+                pairs.push(Correspondence { later, earlier, later_px: *later_px, earlier_px: *earlier_px });
             }
         }
+        Ok(pairs)
+    }
+
+    /// RANSAC inliers of matched pixel pairs (query, template) under one transform of `model`, with the inlier
+    /// pairs.
+    fn inliers_under(&self, pairs: Vec<([f32; 2], [f32; 2])>, model: ImageModel) -> Result<Verified, VisionError> {
+        let none = Verified { inliers: 0, pairs: Vec::new() };
         if pairs.len() < 3 {
             return Ok(none);
         }

@@ -11,6 +11,7 @@ pub mod bow;
 pub mod features;
 pub mod frontend;
 pub mod seabed;
+pub mod structure;
 pub mod vocabulary;
 
 use serde::{Deserialize, Serialize};
@@ -137,17 +138,27 @@ pub struct VisionParams {
     /// … and when one rotation carries the matched points onto the template's on the plane within this RMS
     /// residual, relative to their RMS spread (matches that agree on no turn).
     pub seabed_max_residual: f64,
-    /// Measure the camera's motion between successive images on the seabed (with the altitude): while the DVL is
-    /// silent (bottom lock lost), it fills the gap in the odometry instead of a held velocity
-    /// (`uncertainty.camera_mps`). Off by default until more dives are measured: on the development reef dives it
-    /// made the ratio 0.428 → 0.519 (seed 1) and 0.500 → 0.245 (seed 2).
-    pub motion_from_seabed: bool,
+    /// Measure the camera's motion while the DVL is silent (bottom lock lost): it fills the gap in the odometry
+    /// instead of a held velocity (`uncertainty.camera_mps`). Each image is located on the scene's points that the
+    /// images before it triangulated, from the DVL's motion before the gap ([`structure`]); without such points,
+    /// on the seabed plane with the altitude ([`seabed`]).
+    pub motion_from_camera: bool,
     /// … while the DVL has been silent this long, a frame is tracked (registered on the last one) at most this
     /// often, seconds.
     pub track_interval_s: f64,
-    /// … and registered when at least this many matches verify (two successive images of one stretch of seabed:
-    /// fewer than a recognition needs, and the plane's residual checks them too).
+    /// … and located when at least this many of its matches agree (two successive images: fewer than a
+    /// recognition needs).
     pub track_min_inliers: u32,
+    /// … a point is triangulated from two images whose rays meet at this angle at least, degrees …
+    pub track_min_parallax_deg: f64,
+    /// … within this reprojection error in both, pixels (also the error within which a point agrees on where an
+    /// image is) …
+    pub track_max_error_px: f64,
+    /// … and at most this far from the camera, metres.
+    pub track_max_range_m: f64,
+    /// The attitude's error in the turn between two images, degrees: the images refine the turn within it
+    /// ([`structure::MountedCamera::refine_turn`]).
+    pub track_attitude_sigma_deg: f64,
     /// A view is processed when the vehicle has moved this far since the last one (odometry), metres …
     pub gate_distance_m: f64,
     /// … or this long has passed, seconds.
@@ -180,9 +191,13 @@ impl Default for VisionParams {
             heading_from_seabed: true,
             seabed_min_pitch_deg: 30.0,
             seabed_max_residual: 0.1,
-            motion_from_seabed: false,
+            motion_from_camera: true,
             track_interval_s: 0.5,
             track_min_inliers: 10,
+            track_min_parallax_deg: 2.0,
+            track_max_error_px: 3.0,
+            track_max_range_m: 20.0,
+            track_attitude_sigma_deg: 0.15,
             gate_distance_m: 0.75,
             gate_interval_s: 5.0,
         }
@@ -215,6 +230,16 @@ impl VisionParams {
         positive("vision.track_interval_s", self.track_interval_s)?;
         let n = self.track_min_inliers;
         check("vision.track_min_inliers", n as f64, n >= 3, "must be at least 3 (a similarity needs 2 points)")?;
+        let parallax = self.track_min_parallax_deg;
+        check(
+            "vision.track_min_parallax_deg",
+            parallax,
+            parallax > 0.0 && parallax < 90.0,
+            "must be in (0, 90) degrees",
+        )?;
+        positive("vision.track_max_error_px", self.track_max_error_px)?;
+        positive("vision.track_max_range_m", self.track_max_range_m)?;
+        positive("vision.track_attitude_sigma_deg", self.track_attitude_sigma_deg)?;
         for (key, v) in [
             ("vision.match_threshold", self.match_threshold),
             ("vision.candidate_threshold", self.candidate_threshold),
