@@ -374,3 +374,70 @@ fn frames_tracked_through_a_dvl_gap_measure_the_vehicles_motion() {
     let drift = north.hypot(east);
     assert!(drift < 0.08 * travelled, "over {travelled:.2} m the camera's motion is {drift:.3} m off");
 }
+
+/// A template learned while the DVL reports has the scene's points (triangulated with the images before it): a
+/// revisit of a quay wall, which a camera looking ahead sees and the seabed plane cannot measure, is placed from
+/// where its template was learned by the camera's pose on those points (the quay-revisit dive strafes 8 m along
+/// the wall and back, 0.3 m farther off, at the same heading).
+#[test]
+fn a_revisit_of_a_wall_is_placed_on_the_templates_points() {
+    use hippo3d::vision::frontend::FrameUse;
+    static QUAY: OnceLock<PathBuf> = OnceLock::new();
+    let quay = QUAY.get_or_init(|| common::generate("quay-revisit", "vision-quay", true));
+    let frames = list_frames(&quay.join("frames")).unwrap();
+    let truth: Vec<(u64, f64, f64, f64)> = std::fs::read_to_string(quay.join("truth.tum"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
+            ((v[0] * 1e6).round() as u64, v[1], v[2], q.euler_angles().2)
+        })
+        .collect();
+    let attitude = |t: u64| [0.0, 0.0, pose_at(&truth, t).2];
+    let params = VisionParams { camera_pitch_down_deg: 20.0, ..Default::default() };
+    let mut front = ViewFrontEnd::from_params(&params).unwrap();
+    let t0 = frames[0].0;
+    let (mut learned, mut distance_m) = (std::collections::HashMap::new(), 0.0);
+    // The first pass north, the DVL reporting: each image looked at or registered.
+    for (t, path) in frames.iter().filter(|(t, _)| *t < t0 + 30_000_000) {
+        let p = pose_at(&truth, *t);
+        distance_m += 0.26;
+        let odometry = FrameOdometry {
+            distance_m,
+            attitude_rpy_rad: Some(attitude(*t)),
+            position_m: Some([p.0, p.1, 0.0]),
+            ..FrameOdometry::default()
+        };
+        let image = read_image(path).unwrap();
+        match front.frame_use(*t, &odometry) {
+            FrameUse::View => {
+                let view = front.process(*t, &odometry, &image).unwrap();
+                if view.new {
+                    learned.insert(view.template, *t);
+                }
+            }
+            FrameUse::Track => assert_eq!(front.track(*t, &odometry, &image).unwrap(), None),
+            FrameUse::Skip => {}
+        }
+    }
+    // The pass back south, without odometry: each image looked at.
+    let (mut errors, mut turns) = (Vec::new(), Vec::new());
+    for (t, path) in frames.iter().filter(|(t, _)| *t > t0 + 33_000_000) {
+        let odometry = FrameOdometry { attitude_rpy_rad: Some(attitude(*t)), ..FrameOdometry::default() };
+        let view = front.process(*t, &odometry, &read_image(path).unwrap()).unwrap();
+        let (Some(offset), Some(&ta)) = (view.offset_from_template_m, learned.get(&view.template)) else { continue };
+        let (a, b) = (pose_at(&truth, ta), pose_at(&truth, *t));
+        let (s, c) = a.2.sin_cos();
+        let (dn, de) = (b.0 - a.0, b.1 - a.1);
+        errors.push((offset[0] - (c * dn + s * de)).hypot(offset[1] - (-s * dn + c * de)));
+        turns.push((view.heading_change_rad.unwrap() - (b.2 - a.2)).abs());
+    }
+    errors.sort_by(f64::total_cmp);
+    assert!(errors.len() >= 5, "{} of the revisits placed on the wall's points", errors.len());
+    let median = errors[errors.len() / 2];
+    assert!(median < 0.15 && errors[errors.len() - 1] < 0.6, "offset errors {errors:.3?} m");
+    turns.sort_by(f64::total_cmp);
+    let median_turn = turns[turns.len() / 2];
+    assert!(median_turn < 1.5f64.to_radians() && turns[turns.len() - 1] < 5f64.to_radians(), "turns {turns:.4?} rad");
+}

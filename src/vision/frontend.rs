@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::bow::{BowVector, TemplateStore};
 use super::features::{Descriptors, FeatureExtractor};
-use super::seabed::SeabedCamera;
+use super::seabed::{SeabedCamera, SeabedRegistration};
 use super::structure::{Correspondence, MountedCamera, Placement, StructureLimits};
 use super::vocabulary::Vocabulary;
 use super::{Detector, VisionError, VisionParams};
@@ -242,6 +242,8 @@ pub struct ViewFrontEnd {
     matcher: BFMatcher,
     seabed: Option<SeabedCamera>,
     camera: MountedCamera,
+    /// The scene's points of each template, by template id (none for a template loaded from a map file).
+    structure: Vec<Option<TemplateStructure>>,
     last_view: Option<(u64, f64)>,
     last_frame: Option<TrackedFrame>,
 }
@@ -261,6 +263,16 @@ enum ImageModel {
 struct Verified {
     inliers: u32,
     pairs: Vec<([f32; 2], [f32; 2])>,
+    /// The inliers with their keypoints' indices.
+    matches: Vec<Correspondence>,
+}
+
+/// The scene's points of a template, when its image had them ([`TrackedFrame::points`]).
+#[derive(Debug, Clone)]
+struct TemplateStructure {
+    points: Vec<Option<Vector3<f64>>>,
+    /// The body's roll and pitch when it was taken, radians.
+    tilt_rad: [f64; 2],
 }
 
 impl ViewFrontEnd {
@@ -287,6 +299,7 @@ impl ViewFrontEnd {
             matcher: BFMatcher::new(norm, false)?,
             seabed: SeabedCamera::from_params(params),
             camera: MountedCamera::new(params.camera_hfov_deg, params.camera_pitch_down_deg),
+            structure: Vec::new(),
             vocabulary,
             params: params.clone(),
             last_view: None,
@@ -524,8 +537,7 @@ impl ViewFrontEnd {
     ) -> Result<Option<CameraMotion>, VisionError> {
         let known = (self.seabed, now.attitude_rpy_rad, last.attitude_rpy_rad, now.altitude_m, last.altitude_m);
         let (Some(seabed), Some(now_rpy), Some(then_rpy), Some(h_now), Some(h_then)) = known else { return Ok(None) };
-        let pixels: Vec<_> = pairs.iter().map(|p| (p.later_px, p.earlier_px)).collect();
-        let verified = self.inliers_under(pixels, ImageModel::Homography)?;
+        let verified = self.inliers_under(pairs.to_vec(), ImageModel::Homography)?;
         if verified.inliers < self.params.track_min_inliers {
             return Ok(None);
         }
@@ -611,7 +623,7 @@ impl ViewFrontEnd {
     /// inlier pairs.
     fn verify_under(&self, query: &Geometry, template: &Geometry, model: ImageModel) -> Result<Verified, VisionError> {
         let pairs = self.correspondences(query, template)?;
-        self.inliers_under(pairs.iter().map(|p| (p.later_px, p.earlier_px)).collect(), model)
+        self.inliers_under(pairs, model)
     }
 
     /// The ratio-tested matches of the query's keypoints (`later`) among the template's (`earlier`).
@@ -641,13 +653,13 @@ impl ViewFrontEnd {
 
     /// RANSAC inliers of matched pixel pairs (query, template) under one transform of `model`, with the inlier
     /// pairs.
-    fn inliers_under(&self, pairs: Vec<([f32; 2], [f32; 2])>, model: ImageModel) -> Result<Verified, VisionError> {
-        let none = Verified { inliers: 0, pairs: Vec::new() };
-        if pairs.len() < 3 {
+    fn inliers_under(&self, matches: Vec<Correspondence>, model: ImageModel) -> Result<Verified, VisionError> {
+        let none = Verified { inliers: 0, pairs: Vec::new(), matches: Vec::new() };
+        if matches.len() < 3 {
             return Ok(none);
         }
-        let from: Vector<Point2f> = pairs.iter().map(|(p, _)| Point2f::new(p[0], p[1])).collect();
-        let to: Vector<Point2f> = pairs.iter().map(|(_, r)| Point2f::new(r[0], r[1])).collect();
+        let from: Vector<Point2f> = matches.iter().map(|m| Point2f::new(m.later_px[0], m.later_px[1])).collect();
+        let to: Vector<Point2f> = matches.iter().map(|m| Point2f::new(m.earlier_px[0], m.earlier_px[1])).collect();
         let mut mask = Mat::default();
         let fitted = match model {
             ImageModel::Similarity => opencv::calib3d::estimate_affine_partial_2d(
@@ -660,7 +672,7 @@ impl ViewFrontEnd {
                 0.99,
                 10,
             )?,
-            ImageModel::Homography if pairs.len() >= 4 => {
+            ImageModel::Homography if matches.len() >= 4 => {
                 opencv::calib3d::find_homography(&from, &to, &mut mask, opencv::calib3d::RANSAC, self.params.ransac_px)?
             }
             ImageModel::Homography => return Ok(none),
@@ -669,8 +681,79 @@ impl ViewFrontEnd {
             return Ok(none);
         }
         let keep = mask.data_typed::<u8>()?;
-        let pairs: Vec<_> = pairs.into_iter().zip(keep).filter(|(_, &k)| k != 0).map(|(p, _)| p).collect();
-        Ok(Verified { inliers: pairs.len() as u32, pairs })
+        let matches: Vec<_> = matches.into_iter().zip(keep).filter(|(_, &k)| k != 0).map(|(m, _)| m).collect();
+        let pairs = matches.iter().map(|m| (m.later_px, m.earlier_px)).collect();
+        Ok(Verified { inliers: matches.len() as u32, pairs, matches })
+    }
+
+    /// Where the view is from where template `id` was taken, from the template's points of the scene (what the
+    /// images around it triangulated from the DVL's motion) and the view's pixels of them: the camera's pose in
+    /// six degrees of freedom (OpenCV's RANSAC PnP on the verified matches that have a point), as a turn and an
+    /// offset in the template's level frame. For a camera that does not see the seabed plane (one that looks ahead
+    /// at a wall), this is what measures a revisit in metres. `None` with fewer than `vision.min_inliers` / 2
+    /// points agreeing within `track_max_error_px`, or an offset beyond `track_max_range_m` / 4 (a view that
+    /// verified sees the template's scene from about where it was taken).
+    fn register_on_structure(
+        &self,
+        (id, view_t_us): (usize, u64),
+        matches: &[Correspondence],
+        view: &ViewFeatures,
+    ) -> Result<Option<SeabedRegistration>, VisionError> {
+        let Some(Some(structure)) = self.structure.get(id) else { return Ok(None) };
+        let mut object = Vector::<opencv::core::Point3f>::new();
+        let mut image = Vector::<Point2f>::new();
+        for m in matches {
+            let Some(x) = structure.points.get(m.earlier).copied().flatten() else { continue };
+            let c = self.camera.camera_from_body(&x);
+            object.push(opencv::core::Point3f::new(c.x as f32, c.y as f32, c.z as f32));
+            image.push(Point2f::new(m.later_px[0], m.later_px[1]));
+        }
+        let least = (self.params.min_inliers as usize / 2).max(6);
+        if object.len() < least {
+            return Ok(None);
+        }
+        let f = self.camera.focal_px(view.image_size_px[0]);
+        let (cx, cy) = (f64::from(view.image_size_px[0]) / 2.0, f64::from(view.image_size_px[1]) / 2.0);
+        let k = Mat::from_slice_2d(&[[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])?;
+        let (mut rvec, mut tvec, mut inliers) = (Mat::default(), Mat::default(), Mat::default());
+        let error_px = self.params.track_max_error_px as f32;
+        let found = opencv::calib3d::solve_pnp_ransac(
+            &object,
+            &image,
+            &k,
+            &opencv::core::no_array(),
+            &mut rvec,
+            &mut tvec,
+            false,
+            200,
+            error_px,
+            0.99,
+            &mut inliers,
+            opencv::calib3d::SOLVEPNP_SQPNP,
+        )?;
+        if !found || (inliers.rows().max(inliers.cols()) as usize) < least {
+            return Ok(None);
+        }
+        let (r, t) = (rvec.data_typed::<f64>()?, tvec.data_typed::<f64>()?);
+        let (Ok(r), Ok(t)) = (<[f64; 3]>::try_from(r), <[f64; 3]>::try_from(t)) else { return Ok(None) };
+        let registration = self.camera.registration(Vector3::from(r), Vector3::from(t), structure.tilt_rad);
+        let far = registration.offset_m[0].hypot(registration.offset_m[1]) > self.params.track_max_range_m / 4.0;
+        if far || !registration.heading_change_rad.is_finite() {
+            return Ok(None);
+        }
+        tracing::debug!(
+            "registered {} µs on template {id} ({} µs) by {} of {} points: turn {:.4} rad, offset {:?} m",
+            view_t_us,
+            self.store.get(id as u32).map_or(0, |t| t.t_us),
+            inliers.rows().max(inliers.cols()),
+            object.len(),
+            registration.heading_change_rad,
+            registration.offset_m
+        );
+        Ok(Some(SeabedRegistration {
+            heading_change_rad: registration.heading_change_rad,
+            offset_m: Some(registration.offset_m),
+        }))
     }
 
     /// Matching alone, for features already made: candidates by similarity through the inverted index, then (with
@@ -688,7 +771,7 @@ impl ViewFrontEnd {
                     best = Some((id, similarity, verified));
                 }
             } else if !self.params.verify && similarity as f64 >= self.params.match_threshold && best.is_none() {
-                best = Some((id, similarity, Verified { inliers: 0, pairs: Vec::new() }));
+                best = Some((id, similarity, Verified { inliers: 0, pairs: Vec::new(), matches: Vec::new() }));
             }
             candidates.push((id as u64, similarity, inliers));
         }
@@ -696,8 +779,14 @@ impl ViewFrontEnd {
         Ok(match best {
             Some((id, score, verified)) => {
                 let seabed = self.seabed.as_ref();
-                let registration =
+                let mut registration =
                     seabed.and_then(|c| c.register(&verified.pairs, view.image_size_px, view.altitude_m));
+                // Without the offset in metres from the seabed (a camera that looks ahead, no altitude), from the
+                // template's points of the scene.
+                if registration.and_then(|r| r.offset_m).is_none() {
+                    let on_structure = self.register_on_structure((id as usize, t_us), &verified.matches, &view)?;
+                    registration = on_structure.or(registration);
+                }
                 let heading_change_rad = registration.map(|r| r.heading_change_rad);
                 let offset_from_template_m = registration.and_then(|r| r.offset_m);
                 let template = id as u64;
@@ -716,6 +805,16 @@ impl ViewFrontEnd {
             None => {
                 let id = self.store.insert(t_us, view.histogram);
                 self.geometry.push(view.geometry);
+                // The scene's points of this image, when it was also registered on the one before it.
+                let structure = self.last_frame.as_ref().filter(|f| f.t_us == t_us).and_then(|f| {
+                    let rpy = f.attitude_rpy_rad?;
+                    let points = f.points.clone();
+                    points
+                        .iter()
+                        .any(Option::is_some)
+                        .then_some(TemplateStructure { points, tilt_rad: [rpy[0], rpy[1]] })
+                });
+                self.structure.push(structure);
                 let template = id as u64;
                 ViewObservation {
                     t_us,
@@ -795,6 +894,7 @@ impl ViewFrontEnd {
         for t in templates {
             self.store.insert(t.t_us, t.histogram);
             self.geometry.push(t.geometry);
+            self.structure.push(None);
         }
         Ok(())
     }

@@ -43,6 +43,16 @@ pub struct Correspondence {
     pub earlier_px: [f32; 2],
 }
 
+/// Where a view was taken from where a template was ([`MountedCamera::registration`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Registration {
+    /// The body's heading at the view minus at the template, radians.
+    pub heading_change_rad: f64,
+    /// Where the view's camera is from the template's, in the template's level body frame (forward, starboard),
+    /// metres.
+    pub offset_m: [f64; 2],
+}
+
 /// How triangulation and location judge a point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StructureLimits {
@@ -66,6 +76,31 @@ impl MountedCamera {
             tan_half_hfov: (hfov_deg.to_radians() / 2.0).tan(),
             body_from_camera: Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, axis])),
         }
+    }
+
+    /// A point of the body frame in the camera's (image right, image down, optical axis).
+    pub fn camera_from_body(&self, body_m: &Vector3<f64>) -> Vector3<f64> {
+        self.body_from_camera.inverse() * body_m
+    }
+
+    /// A view's pose from a template's, as a camera pose solver gives it (`rotation_vector`, `translation_m`: the
+    /// template's camera frame into the view's, x_view = R·x_template + t), as a turn and an offset in the level
+    /// frame of the template's body, rolled and pitched by `template_tilt_rad` (roll, pitch) when it was taken.
+    pub fn registration(
+        &self,
+        rotation_vector: Vector3<f64>,
+        translation_m: Vector3<f64>,
+        template_tilt_rad: [f64; 2],
+    ) -> Registration {
+        let view_from_template = Rotation3::from_scaled_axis(rotation_vector);
+        // The view's camera centre, in the template's camera frame, then body frame, then level frame.
+        let centre = self.body_from_camera * (view_from_template.inverse() * -translation_m);
+        let level = Rotation3::from_euler_angles(template_tilt_rad[0], template_tilt_rad[1], 0.0);
+        let offset = level * centre;
+        let template_body_from_view_body =
+            self.body_from_camera * view_from_template.inverse() * self.body_from_camera.inverse();
+        let heading_change_rad = (level * template_body_from_view_body).euler_angles().2;
+        Registration { heading_change_rad, offset_m: [offset.x, offset.y] }
     }
 
     /// The focal length for an image `width_px` wide, pixels.
@@ -438,6 +473,23 @@ mod tests {
         let good = camera.triangulate(&a, &b, &pairs, SIZE, &limits()).len();
         let bad = camera.triangulate(&a, &b, &wrong, SIZE, &limits()).len();
         assert!(good > 100 && bad < good / 10, "{good} good, {bad} of the mirrored");
+    }
+
+    #[test]
+    fn a_pose_between_two_cameras_is_the_turn_and_offset_between_their_bodies() {
+        let camera = MountedCamera::new(80.0, 20.0);
+        let template = placed([2.0, 1.0, 5.0], [0.03, -0.02, 1.2]);
+        let view = placed([2.3, 1.5, 5.2], [-0.01, 0.04, 1.3]);
+        // x_view = R·x_template + t, in the cameras' frames.
+        let b = camera.body_from_camera;
+        let to_view = view.odom_from_body.inverse().to_rotation_matrix();
+        let r = b.inverse() * to_view * template.odom_from_body.to_rotation_matrix() * b;
+        let t = b.inverse() * (to_view * (template.centre_m - view.centre_m));
+        let found = camera.registration(r.scaled_axis(), t, [0.03, -0.02]);
+        // The offset in the template's level frame: the odometry frame turned by the template's heading.
+        let level = UnitQuaternion::from_euler_angles(0.0, 0.0, -1.2) * (view.centre_m - template.centre_m);
+        assert!((found.heading_change_rad - 0.1).abs() < 1e-9, "{found:?}");
+        assert!((found.offset_m[0] - level.x).abs() < 1e-9 && (found.offset_m[1] - level.y).abs() < 1e-9, "{found:?}");
     }
 
     #[test]
