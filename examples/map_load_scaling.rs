@@ -67,7 +67,7 @@ fn synthetic_template(rng: &mut impl Rng, t_us: u64) -> SavedTemplate {
     words.dedup();
     let w = 1.0 / (words.len() as f32).sqrt();
     let histogram = BowVector(words.into_iter().map(|word| (word, w)).collect());
-    SavedTemplate { t_us, histogram, geometry: Geometry::from_parts(points, compact, 128) }
+    SavedTemplate { t_us, histogram, geometry: Geometry::from_parts(points, compact, 128), structure: None }
 }
 
 fn main() {

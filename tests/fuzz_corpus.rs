@@ -277,7 +277,12 @@ fn write_map_file_seeds() {
         slam.step(&input).unwrap();
     }
     let templates = (0..slam.view_cells().len() as u64)
-        .map(|t| SavedTemplate { t_us: t, histogram: Default::default(), geometry: Default::default() })
+        .map(|t| SavedTemplate {
+            t_us: t,
+            histogram: Default::default(),
+            geometry: Default::default(),
+            structure: None,
+        })
         .collect();
     let map = MapFile {
         vocabulary_sha256: "0".repeat(64),

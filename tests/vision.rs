@@ -421,11 +421,17 @@ fn a_revisit_of_a_wall_is_placed_on_the_templates_points() {
             FrameUse::Skip => {}
         }
     }
+    // The same templates as a map file keeps them, in a front end that saw nothing else.
+    let mut restored = ViewFrontEnd::from_params(&params).unwrap();
+    restored.restore_templates(front.saved_templates()).unwrap();
     // The pass back south, without odometry: each image looked at.
     let (mut errors, mut turns) = (Vec::new(), Vec::new());
     for (t, path) in frames.iter().filter(|(t, _)| *t > t0 + 33_000_000) {
         let odometry = FrameOdometry { attitude_rpy_rad: Some(attitude(*t)), ..FrameOdometry::default() };
-        let view = front.process(*t, &odometry, &read_image(path).unwrap()).unwrap();
+        let image = read_image(path).unwrap();
+        let view = front.process(*t, &odometry, &image).unwrap();
+        let again = restored.process(*t, &odometry, &image).unwrap();
+        assert_eq!(again.offset_from_template_m, view.offset_from_template_m, "restored templates place it alike");
         let (Some(offset), Some(&ta)) = (view.offset_from_template_m, learned.get(&view.template)) else { continue };
         let (a, b) = (pose_at(&truth, ta), pose_at(&truth, *t));
         let (s, c) = a.2.sin_cos();

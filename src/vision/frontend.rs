@@ -215,6 +215,8 @@ pub struct SavedTemplate {
     pub histogram: BowVector,
     /// Its keypoints and compact descriptors, for verification.
     pub geometry: Geometry,
+    /// Its points of the scene, if it has any.
+    pub structure: Option<TemplateStructure>,
 }
 
 /// An image ready to be matched.
@@ -242,7 +244,7 @@ pub struct ViewFrontEnd {
     matcher: BFMatcher,
     seabed: Option<SeabedCamera>,
     camera: MountedCamera,
-    /// The scene's points of each template, by template id (none for a template loaded from a map file).
+    /// The scene's points of each template, by template id.
     structure: Vec<Option<TemplateStructure>>,
     last_view: Option<(u64, f64)>,
     last_frame: Option<TrackedFrame>,
@@ -267,12 +269,41 @@ struct Verified {
     matches: Vec<Correspondence>,
 }
 
-/// The scene's points of a template, when its image had them ([`TrackedFrame::points`]).
-#[derive(Debug, Clone)]
-struct TemplateStructure {
-    points: Vec<Option<Vector3<f64>>>,
+/// The scene's points of a template, when its image had them ([`TrackedFrame::points`]): what registers a revisit
+/// in metres where the seabed plane cannot. Kept in single precision, as a map file keeps them (a loaded map
+/// continues exactly as the one that was saved).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TemplateStructure {
+    /// (keypoint index, point in the body frame from the camera's centre, metres), by increasing index.
+    points: Vec<(u16, [f32; 3])>,
     /// The body's roll and pitch when it was taken, radians.
-    tilt_rad: [f64; 2],
+    tilt_rad: [f32; 2],
+}
+
+impl TemplateStructure {
+    /// The points of an image's keypoints (by index) and its roll and pitch; `None` without any point.
+    fn of(points: &[Option<Vector3<f64>>], tilt_rad: [f64; 2]) -> Option<Self> {
+        let points: Vec<_> = points
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| Some((u16::try_from(i).ok()?, p.as_ref()?.map(|v| v as f32).into())))
+            .collect();
+        (!points.is_empty()).then_some(Self { points, tilt_rad: tilt_rad.map(|a| a as f32) })
+    }
+
+    /// The point of keypoint `i`.
+    fn point(&self, i: usize) -> Option<Vector3<f64>> {
+        let i = u16::try_from(i).ok()?;
+        let at = self.points.binary_search_by_key(&i, |p| p.0).ok()?;
+        Some(Vector3::from(self.points[at].1).map(f64::from))
+    }
+
+    /// Whether it fits a template of `keypoints` keypoints: indices increasing and in range, values finite.
+    fn fits(&self, keypoints: usize) -> bool {
+        self.points.windows(2).all(|w| w[0].0 < w[1].0)
+            && self.points.last().is_none_or(|p| usize::from(p.0) < keypoints)
+            && self.points.iter().flat_map(|p| p.1).chain(self.tilt_rad).all(f32::is_finite)
+    }
 }
 
 impl ViewFrontEnd {
@@ -703,7 +734,7 @@ impl ViewFrontEnd {
         let mut object = Vector::<opencv::core::Point3f>::new();
         let mut image = Vector::<Point2f>::new();
         for m in matches {
-            let Some(x) = structure.points.get(m.earlier).copied().flatten() else { continue };
+            let Some(x) = structure.point(m.earlier) else { continue };
             let c = self.camera.camera_from_body(&x);
             object.push(opencv::core::Point3f::new(c.x as f32, c.y as f32, c.z as f32));
             image.push(Point2f::new(m.later_px[0], m.later_px[1]));
@@ -736,7 +767,8 @@ impl ViewFrontEnd {
         }
         let (r, t) = (rvec.data_typed::<f64>()?, tvec.data_typed::<f64>()?);
         let (Ok(r), Ok(t)) = (<[f64; 3]>::try_from(r), <[f64; 3]>::try_from(t)) else { return Ok(None) };
-        let registration = self.camera.registration(Vector3::from(r), Vector3::from(t), structure.tilt_rad);
+        let tilt_rad = structure.tilt_rad.map(f64::from);
+        let registration = self.camera.registration(Vector3::from(r), Vector3::from(t), tilt_rad);
         let far = registration.offset_m[0].hypot(registration.offset_m[1]) > self.params.track_max_range_m / 4.0;
         if far || !registration.heading_change_rad.is_finite() {
             return Ok(None);
@@ -808,11 +840,7 @@ impl ViewFrontEnd {
                 // The scene's points of this image, when it was also registered on the one before it.
                 let structure = self.last_frame.as_ref().filter(|f| f.t_us == t_us).and_then(|f| {
                     let rpy = f.attitude_rpy_rad?;
-                    let points = f.points.clone();
-                    points
-                        .iter()
-                        .any(Option::is_some)
-                        .then_some(TemplateStructure { points, tilt_rad: [rpy[0], rpy[1]] })
+                    TemplateStructure::of(&f.points, [rpy[0], rpy[1]])
                 });
                 self.structure.push(structure);
                 let template = id as u64;
@@ -842,10 +870,11 @@ impl ViewFrontEnd {
         self.store.len()
     }
 
-    /// Bytes the stored templates hold: histograms, the inverted index, and the keypoints and compact descriptors
-    /// kept for verification (`vision.verify_keypoints` per template at most).
+    /// Bytes the stored templates hold: histograms, the inverted index, the keypoints and compact descriptors kept
+    /// for verification (`vision.verify_keypoints` per template at most), and their points of the scene.
     pub fn template_bytes(&self) -> usize {
-        self.store.template_bytes() + self.geometry.iter().map(Geometry::bytes).sum::<usize>()
+        let points = self.structure.iter().flatten().map(|s| s.points.len() * std::mem::size_of::<(u16, [f32; 3])>());
+        self.store.template_bytes() + self.geometry.iter().map(Geometry::bytes).sum::<usize>() + points.sum::<usize>()
     }
 
     /// The store (for its templates' times).
@@ -866,6 +895,7 @@ impl ViewFrontEnd {
                 t_us: t.t_us,
                 histogram: t.histogram.clone(),
                 geometry: self.geometry[id].clone(),
+                structure: self.structure.get(id).cloned().flatten(),
             })
             .collect()
     }
@@ -886,7 +916,8 @@ impl ViewFrontEnd {
                 && (g.points.is_empty() || g.bytes_per == bytes_per)
                 && bytes_per <= 512
                 && g.compact.len() == g.points.len() * g.bytes_per
-                && g.points.iter().flatten().all(|v| v.is_finite());
+                && g.points.iter().flatten().all(|v| v.is_finite())
+                && t.structure.as_ref().is_none_or(|s| s.fits(g.points.len()));
             if !fits {
                 return Err(VisionError::Vocabulary { path, why: format!("saved template {id} does not fit it") });
             }
@@ -894,7 +925,7 @@ impl ViewFrontEnd {
         for t in templates {
             self.store.insert(t.t_us, t.histogram);
             self.geometry.push(t.geometry);
-            self.structure.push(None);
+            self.structure.push(t.structure);
         }
         Ok(())
     }
