@@ -357,8 +357,9 @@ impl ViewFrontEnd {
     }
 
     /// What to do with a frame taken at `t_us`: look at it when the view gate lets it through ([`Self::due`]);
-    /// else, while the DVL has been silent `vision.track_interval_s` and the last image looked at or tracked is at
-    /// least that old, track it (with `vision.motion_from_camera`).
+    /// else, when the last image looked at or tracked is at least `vision.track_interval_s` old, track it (with
+    /// `vision.motion_from_camera`): register it on the last one, for the scene's points while the DVL reports and
+    /// for the camera's motion while it is silent.
     pub fn frame_use(&self, t_us: u64, odometry: &FrameOdometry) -> FrameUse {
         if self.due(t_us, odometry.distance_m) {
             return FrameUse::View;
@@ -454,7 +455,8 @@ impl ViewFrontEnd {
             now.points = self.points_from(last, (&then, &here), &pairs, size, false);
             if tracing::enabled!(tracing::Level::TRACE) {
                 let seen: Vec<_> = pairs.iter().filter_map(|p| Some((last.point(p.earlier)?, p.later_px))).collect();
-                let located = self.camera.locate(&here.odom_from_body, &seen, size.0, &self.structure_limits(), 10);
+                let min_points = self.params.track_min_inliers as usize;
+                let located = self.camera.locate(&here.odom_from_body, &seen, size.0, &limits, min_points);
                 tracing::trace!(
                     "dvl {} µs from {} µs: baseline {:?}, located {:?}, {} points now",
                     now.t_us,

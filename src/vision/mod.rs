@@ -143,8 +143,9 @@ pub struct VisionParams {
     /// images before it triangulated, from the DVL's motion before the gap ([`structure`]); without such points,
     /// on the seabed plane with the altitude ([`seabed`]).
     pub motion_from_camera: bool,
-    /// … while the DVL has been silent this long, a frame is tracked (registered on the last one) at most this
-    /// often, seconds.
+    /// … a frame is registered on the last one at most this often (while the DVL reports too: that gives the
+    /// scene's points), and a frame taken after the DVL has been silent this long is in the gap (its motion
+    /// measured, its position not the DVL's), seconds.
     pub track_interval_s: f64,
     /// … and located when at least this many of its matches agree (two successive images: fewer than a
     /// recognition needs).
