@@ -3,7 +3,9 @@
 
 use hippo3d::companion::encode::{decoded_sigmas, Autopilot};
 use hippo3d::companion::inputs::InputParams;
-use hippo3d::companion::{AutopilotChoice, Companion, CompanionOptions, CompanionParams, GeoOrigin, COMPONENT_ID};
+use hippo3d::companion::{
+    AutopilotChoice, Companion, CompanionOptions, CompanionParams, GeoOrigin, Level, COMPONENT_ID,
+};
 use hippo3d::core::Params;
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MavHeader;
@@ -208,10 +210,20 @@ fn estimates_flow_at_the_rate_propagated_smoothly_and_stop_when_stale() {
         .iter()
         .any(|(_, m)| matches!(m, MavMessage::STATUSTEXT(s) if s.severity == MavSeverity::MAV_SEVERITY_WARNING)));
     assert_eq!(c.stats.output_stops, 1);
-    // It returns: sending resumes with reset_counter + 1.
-    let resumed = estimates(&drive(&mut c, 17.0, 18.0, true));
+    // It returns: sending resumes with reset_counter + 1, and the dive log's events say what filled the gap (no
+    // camera here: 5 s bridged with the held velocity, the rest lost).
+    let t_us = 1_000_000_000 + 1_700 * 10_000;
+    c.on_mavlink(t_us, &AUTOPILOT, &attitude(17_000, 0.0));
+    c.on_mavlink(t_us, &DVL, &dvl_delta(0.1, 200_000));
+    let events = c.drain().events;
+    let resumed = estimates(&drive(&mut c, 17.01, 18.0, true));
     assert!(resumed.len() > 15);
     assert_eq!(resumed[0].reset_counter, 2);
+    let back = events.iter().find(|e| e.text.starts_with("DVL back after")).expect("the gap is announced");
+    assert!(
+        back.text.contains("0.0 s measured by the camera, 5.0 s bridged") && back.level == Level::Warning,
+        "{back:?}"
+    );
 }
 
 #[test]

@@ -13,6 +13,9 @@ use crate::core::MapEvent;
 /// The latest attitude propagates the estimate while it is at most this old, seconds (else the last SLAM update's).
 const MAX_ATTITUDE_AGE_S: f64 = 1.0;
 
+/// A DVL gap at least this long is announced in the dive log's events when the DVL is back, seconds.
+const MIN_ANNOUNCED_GAP_S: f64 = 1.0;
+
 /// The odometry's position is moved by the last velocity to a time at most this far from its update, seconds.
 const MAX_POSITION_EXTRAPOLATION_S: f64 = 1.0;
 
@@ -30,6 +33,17 @@ pub(super) struct LastUpdate {
 
 impl Companion {
     pub(super) fn step(&mut self, odometry: crate::core::OdometryInput) {
+        let gap_s = odometry.camera_s + odometry.bridged_s + odometry.lost_s;
+        if gap_s >= MIN_ANNOUNCED_GAP_S && gap_s.is_finite() {
+            // The DVL is back after a gap: what filled it, for the dive log and the pilot's review.
+            let (camera_s, bridged_s, lost_s) = (odometry.camera_s, odometry.bridged_s, odometry.lost_s);
+            let level = if lost_s > 0.0 { Level::Warning } else { Level::Info };
+            let text = format!(
+                "DVL back after {gap_s:.1} s: {camera_s:.1} s measured by the camera, {bridged_s:.1} s bridged with the \
+                 held velocity, {lost_s:.1} s lost"
+            );
+            self.event(odometry.t_us, level, text);
+        }
         let out = match self.slam.step(&odometry) {
             Ok(out) => out,
             Err(e) => {
