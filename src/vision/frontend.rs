@@ -722,8 +722,10 @@ impl ViewFrontEnd {
     /// Where the view is from where template `id` was taken, from the template's points of the scene (what the
     /// images around it triangulated from the DVL's motion) and the view's pixels of them: the camera's pose in
     /// six degrees of freedom (OpenCV's RANSAC PnP on the verified matches that have a point), as a turn and an
-    /// offset in the template's level frame. For a camera that does not see the seabed plane (one that looks ahead
-    /// at a wall), this is what measures a revisit in metres. `None` with fewer than `vision.min_inliers` / 2
+    /// offset in the template's level frame. It measures a wall's revisit, which the seabed plane cannot, and
+    /// measures the seabed's better than the plane (development dives, seed 1, the same views: offset median
+    /// 0.05 / 0.02 / 0.04 m against 0.20 / 0.12 / 0.17 m on the reef, pipeline and sand, turn 0.14–0.33° against
+    /// 1.1–1.3°), so it is tried first. `None` with fewer than `vision.min_inliers` / 2
     /// points agreeing within `track_max_error_px`, or an offset beyond `track_max_range_m` / 4 (a view that
     /// verified sees the template's scene from about where it was taken).
     fn register_on_structure(
@@ -812,15 +814,12 @@ impl ViewFrontEnd {
         let features = view.features;
         Ok(match best {
             Some((id, score, verified)) => {
-                let seabed = self.seabed.as_ref();
-                let mut registration =
-                    seabed.and_then(|c| c.register(&verified.pairs, view.image_size_px, view.altitude_m));
-                // Without the offset in metres from the seabed (a camera that looks ahead, no altitude), from the
-                // template's points of the scene.
-                if registration.and_then(|r| r.offset_m).is_none() {
-                    let on_structure = self.register_on_structure((id as usize, t_us), &verified.matches, &view)?;
-                    registration = on_structure.or(registration);
-                }
+                // On the template's points of the scene first (what the DVL's motion triangulated: relief and walls
+                // included); else on the seabed plane (with the altitude, in metres).
+                let on_points = self.register_on_structure((id as usize, t_us), &verified.matches, &view)?;
+                let registration = on_points.or_else(|| {
+                    self.seabed.as_ref().and_then(|c| c.register(&verified.pairs, view.image_size_px, view.altitude_m))
+                });
                 let heading_change_rad = registration.map(|r| r.heading_change_rad);
                 let offset_from_template_m = registration.and_then(|r| r.offset_m);
                 let template = id as u64;
@@ -840,9 +839,10 @@ impl ViewFrontEnd {
                 let id = self.store.insert(t_us, view.histogram);
                 self.geometry.push(view.geometry);
                 // The scene's points of this image, when it was also registered on the one before it.
+                // (Its roll and pitch are the placement's: the attitude's turn as the images refined it.)
                 let structure = self.last_frame.as_ref().filter(|f| f.t_us == t_us).and_then(|f| {
-                    let rpy = f.attitude_rpy_rad?;
-                    TemplateStructure::of(&f.points, [rpy[0], rpy[1]])
+                    let (roll, pitch, _) = f.placement?.0.odom_from_body.euler_angles();
+                    TemplateStructure::of(&f.points, [roll, pitch])
                 });
                 self.structure.push(structure);
                 let template = id as u64;
