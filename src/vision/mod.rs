@@ -141,7 +141,8 @@ pub struct VisionParams {
     /// Measure the camera's motion while the DVL is silent (bottom lock lost): it fills the gap in the odometry
     /// instead of a held velocity (`uncertainty.camera_mps`). Each image is located on the scene's points that the
     /// images before it triangulated, from the DVL's motion before the gap ([`structure`]); without such points,
-    /// on the seabed plane with the altitude ([`seabed`]).
+    /// on the seabed plane with the altitude ([`seabed`]). The points also give templates what registers a
+    /// revisit in metres.
     pub motion_from_camera: bool,
     /// … a frame is registered on the last one at most this often (while the DVL reports too: that gives the
     /// scene's points), and a frame taken after the DVL has been silent this long is in the gap (its motion
