@@ -29,14 +29,7 @@ fn survey(experiences: usize) -> (Hippo3d, Vec<SavedTemplate>) {
         let heading = if at_turn { std::f64::consts::FRAC_PI_2 } else { yaw };
         if i % 4 == 0 {
             let template = templates.len() as u64;
-            slam.add_view(ViewInput {
-                t_us,
-                template,
-                score: 1.0,
-                heading_change_rad: None,
-                offset_from_template_m: None,
-            })
-            .unwrap();
+            slam.add_view(ViewInput::unmeasured(t_us, template, 1.0)).unwrap();
             templates.push(synthetic_template(&mut rng, t_us));
         }
         let input = OdometryInput {

@@ -256,14 +256,7 @@ fn write_map_file_seeds() {
     for i in 0..300u64 {
         let t_us = 1_000_000 + i * 100_000;
         if i % 5 == 0 {
-            slam.add_view(ViewInput {
-                t_us,
-                template: (i / 5) % 12,
-                score: 1.0,
-                heading_change_rad: None,
-                offset_from_template_m: None,
-            })
-            .unwrap();
+            slam.add_view(ViewInput::unmeasured(t_us, (i / 5) % 12, 1.0)).unwrap();
         }
         let input = OdometryInput {
             t_us,

@@ -22,7 +22,12 @@ fn dive() -> &'static Path {
 
 /// Truth (t µs, north, east, yaw rad) of the dive.
 fn truth() -> Vec<(u64, f64, f64, f64)> {
-    std::fs::read_to_string(dive().join("truth.tum"))
+    truth_of(dive())
+}
+
+/// Truth (t µs, north, east, yaw rad) of the dive in `dir`.
+fn truth_of(dir: &Path) -> Vec<(u64, f64, f64, f64)> {
+    std::fs::read_to_string(dir.join("truth.tum"))
         .unwrap()
         .lines()
         .map(|l| {
@@ -385,15 +390,7 @@ fn a_revisit_of_a_wall_is_placed_on_the_templates_points() {
     static QUAY: OnceLock<PathBuf> = OnceLock::new();
     let quay = QUAY.get_or_init(|| common::generate("quay-revisit", "vision-quay", true));
     let frames = list_frames(&quay.join("frames")).unwrap();
-    let truth: Vec<(u64, f64, f64, f64)> = std::fs::read_to_string(quay.join("truth.tum"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
-            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]));
-            ((v[0] * 1e6).round() as u64, v[1], v[2], q.euler_angles().2)
-        })
-        .collect();
+    let truth = truth_of(quay);
     let attitude = |t: u64| [0.0, 0.0, pose_at(&truth, t).2];
     let params = VisionParams { camera_pitch_down_deg: 20.0, ..Default::default() };
     let mut front = ViewFrontEnd::from_params(&params).unwrap();

@@ -72,6 +72,14 @@ pub struct ViewInput {
     pub offset_from_template_m: Option<[f64; 2]>,
 }
 
+impl ViewInput {
+    /// A view of `template` at `t_us` with match strength `score`, whose turn and offset from the template were not
+    /// measured.
+    pub fn unmeasured(t_us: u64, template: TemplateId, score: f64) -> Self {
+        Self { t_us, template, score, heading_change_rad: None, offset_from_template_m: None }
+    }
+}
+
 /// An input the core refuses.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum InputError {

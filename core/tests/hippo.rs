@@ -31,7 +31,7 @@ fn inputs(seed: u64) -> Vec<(OdometryInput, Option<ViewInput>)> {
             let view = (i % 2 == 0).then(|| {
                 let place = ((pos.x / 1.5).floor() as i64 * 1000 + (pos.y / 1.5).floor() as i64) as u64;
                 let template = if rng.gen_bool(0.1) { rng.gen_range(0..2000) } else { place };
-                ViewInput { t_us, template, score: 1.0, heading_change_rad: None, offset_from_template_m: None }
+                ViewInput::unmeasured(t_us, template, 1.0)
             });
             (odometry, view)
         })
@@ -110,26 +110,8 @@ fn bad_inputs_are_refused_and_change_nothing() {
     assert!(matches!(slam.step(&lost), Err(InputError::BadSeconds("lost", _))));
     let camera = OdometryInput { camera_s: -1.0, ..good };
     assert_eq!(slam.step(&camera), Err(InputError::BadSeconds("camera", -1.0)));
-    assert_eq!(
-        slam.add_view(ViewInput {
-            t_us: good.t_us,
-            template: 1,
-            score: f64::NAN,
-            heading_change_rad: None,
-            offset_from_template_m: None
-        }),
-        Err(InputError::NonFinite("view score"))
-    );
-    assert_eq!(
-        slam.add_view(ViewInput {
-            t_us: good.t_us,
-            template: 1,
-            score: 1.5,
-            heading_change_rad: None,
-            offset_from_template_m: None
-        }),
-        Err(InputError::BadScore(1.5))
-    );
+    assert_eq!(slam.add_view(ViewInput::unmeasured(good.t_us, 1, f64::NAN)), Err(InputError::NonFinite("view score")));
+    assert_eq!(slam.add_view(ViewInput::unmeasured(good.t_us, 1, 1.5)), Err(InputError::BadScore(1.5)));
     assert_eq!(slam, before, "refused inputs leave the state as it was");
     let out = slam.step(&good).unwrap();
     assert!(out.map_from_body.translation.vector.iter().all(|v| v.is_finite()));
@@ -176,22 +158,8 @@ fn a_view_seen_before_motion_was_lost_is_dropped_and_one_seen_after_is_kept() {
     // A DVL gap of 6 s, the motion of its last 5.9 s lost; the first delta after it measures the last 0.1 s.
     // A view seen during the gap was seen somewhere odometry cannot relate to the body now; one seen in the
     // measured interval can be.
-    slam.add_view(ViewInput {
-        t_us: 3_000_000,
-        template: 1,
-        score: 1.0,
-        heading_change_rad: None,
-        offset_from_template_m: None,
-    })
-    .unwrap();
-    slam.add_view(ViewInput {
-        t_us: 7_050_000,
-        template: 2,
-        score: 1.0,
-        heading_change_rad: None,
-        offset_from_template_m: None,
-    })
-    .unwrap();
+    slam.add_view(ViewInput::unmeasured(3_000_000, 1, 1.0)).unwrap();
+    slam.add_view(ViewInput::unmeasured(7_050_000, 2, 1.0)).unwrap();
     let out = slam.step(&sample(7_100_000, 5.9)).unwrap();
     assert_eq!(out.dropped_views, 1, "the view seen during the gap is dropped");
     assert_eq!(out.views.len(), 1, "the view seen after it is applied");

@@ -374,13 +374,7 @@ pub fn run(config: &Config, seed: u64, r: f64) -> Result<(RunResult, RunTrace)> 
         let t_us = t0_us + i as u64 * dt_us;
         if i % s.view_every_samples.max(1) == 0 {
             let template = views.template(sample, r.clamp(0.0, 1.0));
-            slam.add_view(ViewInput {
-                t_us,
-                template,
-                score: 1.0,
-                heading_change_rad: None,
-                offset_from_template_m: None,
-            })?;
+            slam.add_view(ViewInput::unmeasured(t_us, template, 1.0))?;
         }
         if i > 0 {
             gyro_yaw += (sample.yaw_rate + s.yaw_rate_bias_radps + rate_noise.sample(&mut rng)) * dt;

@@ -83,13 +83,7 @@ pub fn map_file(data: &[u8]) {
             camera_s: 0.0,
         };
         if i % 3 == 0 {
-            let _ = slam.add_view(ViewInput {
-                t_us: input.t_us,
-                template: i % 7,
-                score: 1.0,
-                heading_change_rad: None,
-                offset_from_template_m: None,
-            });
+            let _ = slam.add_view(ViewInput::unmeasured(input.t_us, i % 7, 1.0));
         }
         if let Ok(out) = slam.step(&input) {
             let p = out.map_from_body;
@@ -419,13 +413,7 @@ pub fn companion(data: &[u8]) {
                 };
                 let template = u64::from(input.u8() % 16);
                 let score = if input.u8() & 1 == 0 { 1.0 } else { input.f64() };
-                c.on_view(ViewInput {
-                    t_us: view_t,
-                    template,
-                    score,
-                    heading_change_rad: None,
-                    offset_from_template_m: None,
-                });
+                c.on_view(ViewInput::unmeasured(view_t, template, score));
             }
             12 => {
                 let delta = Vector3::new(input.f64(), input.f64(), input.f64());
@@ -463,13 +451,7 @@ pub fn companion(data: &[u8]) {
                     }
                     if k % 3 == 0 {
                         let template = u64::from((burst_steps / 3) as u8 % places);
-                        c.on_view(ViewInput {
-                            t_us: t,
-                            template,
-                            score: 1.0,
-                            heading_change_rad: None,
-                            offset_from_template_m: None,
-                        });
+                        c.on_view(ViewInput::unmeasured(t, template, 1.0));
                     }
                     check.drained(&mut c);
                 }

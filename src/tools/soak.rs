@@ -197,13 +197,7 @@ pub fn run(params: &ProgramParams, scenario: &Path, dir: &Path, hours: f64) -> R
                 let sector = ((yaw / std::f64::consts::FRAC_PI_2).round() as i64).rem_euclid(4);
                 let (i, j) = ((p.x / PLACE_M).floor() as i64, (p.y / PLACE_M).floor() as i64);
                 let template = ((i + 10_000) as u64) * 100_000_000 + ((j + 10_000) as u64) * 10 + sector as u64;
-                companion.on_view(ViewInput {
-                    t_us,
-                    template,
-                    score: 1.0,
-                    heading_change_rad: None,
-                    offset_from_template_m: None,
-                });
+                companion.on_view(ViewInput::unmeasured(t_us, template, 1.0));
             }
         }
         companion.tick(t_us);

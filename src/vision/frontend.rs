@@ -95,6 +95,11 @@ pub enum FrameUse {
     Skip,
 }
 
+/// An angle in [−π, π), radians.
+fn wrapped(angle_rad: f64) -> f64 {
+    (angle_rad + PI).rem_euclid(std::f64::consts::TAU) - PI
+}
+
 /// odom_from_body of an attitude (roll, pitch, yaw: ZYX Euler angles, radians).
 fn rotation(rpy: [f64; 3]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2])
@@ -453,19 +458,6 @@ impl ViewFrontEnd {
             let here = Placement { odom_from_body: turned, ..measured };
             now.placement = Some((here, PlacedBy::Dvl));
             now.points = self.points_from(last, (&then, &here), &pairs, size, false);
-            if tracing::enabled!(tracing::Level::TRACE) {
-                let seen: Vec<_> = pairs.iter().filter_map(|p| Some((last.point(p.earlier)?, p.later_px))).collect();
-                let min_points = self.params.track_min_inliers as usize;
-                let located = self.camera.locate(&here.odom_from_body, &seen, size.0, &limits, min_points);
-                tracing::trace!(
-                    "dvl {} µs from {} µs: baseline {:?}, located {:?}, {} points now",
-                    now.t_us,
-                    last.t_us,
-                    (here.centre_m - then.centre_m).as_slice(),
-                    located.map(|(c, n)| (c.as_slice().to_vec(), n)),
-                    now.points.iter().flatten().count()
-                );
-            }
             return Ok(None);
         }
         if !silent {
@@ -515,7 +507,7 @@ impl ViewFrontEnd {
         CameraMotion {
             from_us: last.t_us,
             to_us: now.t_us,
-            heading_change_rad: (turn + PI).rem_euclid(std::f64::consts::TAU) - PI,
+            heading_change_rad: wrapped(turn),
             offset_m: [level.x, level.y],
         }
     }
@@ -574,7 +566,7 @@ impl ViewFrontEnd {
         if verified.inliers < self.params.track_min_inliers {
             return Ok(None);
         }
-        let turn = (now_rpy[2] - then_rpy[2] + PI).rem_euclid(std::f64::consts::TAU) - PI;
+        let turn = wrapped(now_rpy[2] - then_rpy[2]);
         let tilts = [[now_rpy[0], now_rpy[1]], [then_rpy[0], then_rpy[1]]];
         let Some(offset_m) = seabed.offset_at_turn(&verified.pairs, now.image_size_px, turn, [h_now, h_then], tilts)
         else {
