@@ -70,13 +70,14 @@ fn main() -> Result<()> {
 }
 
 /// Prints a summary as one JSON object, or as its text.
+/// A reader that closed the pipe (`hippo3d map … | head`) has what it wanted: that is not an error.
 fn print<T: serde::Serialize>(json: bool, value: &T, text: impl FnOnce() -> String) -> Result<()> {
-    if json {
-        println!("{}", serde_json::to_string(value)?);
-    } else {
-        println!("{}", text());
+    use std::io::Write;
+    let out = if json { serde_json::to_string(value)? } else { text() };
+    match writeln!(std::io::stdout().lock(), "{out}") {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other.context("writing to stdout"),
     }
-    Ok(())
 }
 
 fn run(a: cli::RunArgs) -> Result<()> {

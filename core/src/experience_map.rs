@@ -74,6 +74,24 @@ impl Experience {
 /// more firmly than a link, it stays where it was made as if fixed.
 pub const MAX_MADE_POSITION_WEIGHT: f64 = 1e6;
 
+/// A σ and an experience, ordered by σ (then id) for [`ExperienceMap::sigma_from_origin_m`]'s search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OrderedSigma(f64, usize);
+
+impl Eq for OrderedSigma {}
+
+impl PartialOrd for OrderedSigma {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for OrderedSigma {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0).then(self.1.cmp(&other.1))
+    }
+}
+
 /// What the map needs to know of the estimate to judge and place a loop closure: how uncertain it is now, and the
 /// gate. A closure is refused when the estimate is farther from the recognised experience than `sigmas` ×
 /// √(σ² + σ_view²) (σ the estimate's uncertainty relative to the map, grown since its last closure; σ_view
@@ -641,6 +659,46 @@ impl ExperienceMap {
     /// `sigmas` × √(σ² + `closure_view_sigma_m`²) (at least `sigmas` × the floor), metres.
     pub fn closure_reach_m(&self, gate: &ClosureGate) -> f64 {
         gate.sigmas * gate.sigma_m.hypot(self.params.closure_view_sigma_m).max(gate.base_m)
+    }
+
+    /// How well the map knows where experience `id` is in the map's frame: the one-sigma position uncertainty of its
+    /// place relative to the first experience (the map's origin, known to `base_m`), metres. A link adds to it
+    /// the σ of its motion, `per_metre` of its horizontal length (as the estimate's σ grows with the path) plus
+    /// what odometry did not measure ([`Link::unmeasured_m`]: a lock loss, a recognition's placement), and the
+    /// experience is as certain as the least uncertain chain of links from the origin to it (Dijkstra's shortest
+    /// path, links taken both ways). So, on a loop closed at the origin, the experiences of the loop are the least
+    /// certain halfway round; one made late in a first lap becomes certain once a closure joins it to the start.
+    /// An estimate placed on an experience inherits this σ: the map corrects where its places are, but only as well
+    /// as its links know them.
+    /// # Panics
+    /// If `id` is not an experience of this map.
+    pub fn sigma_from_origin_m(&self, id: usize, base_m: f64, per_metre: f64) -> f64 {
+        assert!(id < self.experiences.len(), "experience {id} is not in the map");
+        let growth = |l: &Link| per_metre * l.from_to.translation.vector.xy().norm() + l.unmeasured_m;
+        let mut sigma = vec![f64::INFINITY; self.experiences.len()];
+        let mut frontier = std::collections::BinaryHeap::new();
+        sigma[0] = base_m;
+        frontier.push(std::cmp::Reverse(OrderedSigma(base_m, 0)));
+        while let Some(std::cmp::Reverse(OrderedSigma(s, e))) = frontier.pop() {
+            if e == id {
+                return s;
+            }
+            if s > sigma[e] {
+                continue;
+            }
+            let ex = &self.experiences[e];
+            for &l in ex.links_out.iter().chain(&ex.links_in) {
+                let link = &self.links[l];
+                let next = if link.from == e { link.to } else { link.from };
+                let through = s + growth(link);
+                if through < sigma[next] {
+                    sigma[next] = through;
+                    frontier.push(std::cmp::Reverse(OrderedSigma(through, next)));
+                }
+            }
+        }
+        // Unreachable in a valid map (every experience was made from an older one); its own σ then.
+        self.experiences[id].sigma_m.max(base_m)
     }
 
     /// Adds an experience at `from · from_to`, linked from `from` (`unmeasured_m`: see [`Link::unmeasured_m`]);

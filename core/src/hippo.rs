@@ -205,6 +205,12 @@ struct OdometryState {
     /// experiences made since were placed by the same dead reckoning as the estimate.
     #[serde(default)]
     sigma_since_us: u64,
+    /// How well the map knows the place the estimate was last placed on (a recognised experience made before the
+    /// chain of `sigma_since_us`, a re-anchoring's or a fix's experience): its σ relative to the map's origin
+    /// ([`ExperienceMap::sigma_from_origin_m`]), metres; 0 before the first. The gate and the fusion weigh the
+    /// estimate against the map (`sigma_growth_m`); the published σ, against the world, adds this in quadrature.
+    #[serde(default)]
+    map_sigma_m: f64,
     /// Odometry path length since the start, metres.
     #[serde(default)]
     path_m: f64,
@@ -630,6 +636,7 @@ impl Hippo3d {
             sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
             closure_t_us: prev.closure_t_us,
             sigma_since_us: prev.sigma_since_us,
+            map_sigma_m: prev.map_sigma_m,
             path_m: prev.path_m + Vector3::new(step_ned.x, step_ned.y, down).norm(),
             unverified_m: prev.unverified_m + self.unmeasured_growth(input),
             unmeasured_since_experience_m: prev.unmeasured_since_experience_m + self.unmeasured_growth(input),
@@ -790,6 +797,11 @@ impl Hippo3d {
             MapChange::Moved { from, to, new_link, body_in_to, sigma_m } => {
                 state.odom_at_experience = odom_now * body_in_to.inverse();
                 state.unmeasured_since_experience_m = 0.0;
+                // The estimate is now held by `to`'s place in the map: one made before the estimate's σ last
+                // started again is known to the map's σ of it, not to the estimate's.
+                if map.experiences()[to].t_us < state.sigma_since_us {
+                    state.map_sigma_m = self.sigma_from_origin_m(to);
+                }
                 if placed {
                     state.sigma_growth_m = (sigma_m - self.params.uncertainty.base_m).max(0.0);
                     state.sigma_since_us = t_us;
@@ -860,6 +872,7 @@ impl Hippo3d {
         state.odom_at_experience = odom_now * experience_from_body.inverse();
         state.unmeasured_since_experience_m = 0.0;
         state.sigma_growth_m = (fix.spread_m - self.params.uncertainty.base_m).max(0.0);
+        state.map_sigma_m = self.sigma_from_origin_m(fix.experience);
         state.closure_t_us = input.t_us;
         state.sigma_since_us = input.t_us;
         events.push(MapEvent::NewLink { from, to: fix.experience });
@@ -886,6 +899,20 @@ impl Hippo3d {
     fn position_sigma(&self, state: &OdometryState) -> f64 {
         let u = &self.params.uncertainty;
         (u.base_m + state.sigma_growth_m).min(u.max_m)
+    }
+
+    /// One-sigma position uncertainty of the published estimate, relative to the world (the map's origin): the σ
+    /// relative to the map ([`Hippo3d::position_sigma`]) and the σ of the map's place the estimate was last placed
+    /// on, in quadrature (capped at `max_m`), metres.
+    fn published_sigma(&self, state: &OdometryState) -> f64 {
+        self.position_sigma(state).hypot(state.map_sigma_m).min(self.params.uncertainty.max_m)
+    }
+
+    /// [`ExperienceMap::sigma_from_origin_m`] of experience `id`, with the estimate's σ model, metres.
+    fn sigma_from_origin_m(&self, id: usize) -> f64 {
+        let u = &self.params.uncertainty;
+        let map = self.map.as_ref().expect("the map exists once odometry has started");
+        map.sigma_from_origin_m(id, u.base_m, u.per_metre)
     }
 
     /// One-sigma yaw uncertainty at `t_us`: the floor plus the growth with time since the last loop closure, radians.
@@ -916,6 +943,7 @@ impl Hippo3d {
             sigma_growth_m: 0.0,
             closure_t_us: input.t_us,
             sigma_since_us: input.t_us,
+            map_sigma_m: 0.0,
             unverified_since_us: input.t_us,
             path_m: 0.0,
             unverified_m: 0.0,
@@ -968,7 +996,7 @@ impl Hippo3d {
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -yaw_att) * input.ned_from_body;
         let map_from_body = Isometry3::from_parts(level.translation, level.rotation * tilt);
         let odom_from_body = Isometry3::from_parts(odom_now.translation, input.ned_from_body);
-        let position_sigma_m = self.position_sigma(state);
+        let position_sigma_m = self.published_sigma(state);
         let yaw_sigma_rad = self.yaw_sigma(state, input.t_us);
         StepOutput {
             t_us: input.t_us,
@@ -1023,6 +1051,7 @@ impl Hippo3d {
             state.odom_at_experience = level_pose(state.position, yaw_now) * experience_from_body.inverse();
             state.unmeasured_since_experience_m = 0.0;
             state.sigma_growth_m = fix.spread_m;
+            state.map_sigma_m = self.sigma_from_origin_m(fix.experience);
             state.closure_t_us = input.t_us;
             state.sigma_since_us = input.t_us;
             self.relocalisation = None;
@@ -1116,7 +1145,7 @@ impl Hippo3d {
                 let o = odometry;
                 let finite = o.position.iter().chain(o.ned_from_body.coords.iter()).all(|v| v.is_finite())
                     && o.depth_m.is_none_or(f64::is_finite)
-                    && [o.sigma_growth_m, o.path_m, o.unverified_m, o.unmeasured_since_experience_m]
+                    && [o.sigma_growth_m, o.map_sigma_m, o.path_m, o.unverified_m, o.unmeasured_since_experience_m]
                         .iter()
                         .all(|v| v.is_finite())
                     && o.odom_at_experience.translation.vector.iter().all(|v| v.is_finite())

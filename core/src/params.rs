@@ -275,7 +275,9 @@ impl Default for ExperienceMapParams {
 /// One-sigma uncertainty of the published pose. The position σ grows with the horizontal path travelled (DVL scale
 /// error and heading drift; depth comes from the pressure sensor and does not drift), with time, and with the motion
 /// that odometry did not measure: a gap bridged by holding the last velocity, or motion lost altogether. A loop
-/// closure starts the growth again from the floor.
+/// closure starts the growth again from the fused σ relative to the map; the published σ adds, in quadrature, how
+/// well the map knows the place it was closed on (the same growth along the map's links from its origin,
+/// [`crate::experience_map::ExperienceMap::sigma_from_origin_m`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct UncertaintyParams {
@@ -312,7 +314,7 @@ impl Default for UncertaintyParams {
     fn default() -> Self {
         Self {
             base_m: 0.2,
-            per_metre: 0.02,
+            per_metre: 0.01,
             per_second: 0.0,
             bridged_mps: 0.1,
             lost_mps: 0.25,

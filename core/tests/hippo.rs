@@ -195,3 +195,31 @@ fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
     }
     assert!(u.camera_mps < u.bridged_mps && u.bridged_mps < u.lost_mps);
 }
+
+/// A loop closure places the estimate on a place of the map, which the map itself knows only so well: the published
+/// σ after it is not the fused σ relative to the map alone but includes the place's σ from the map's origin.
+#[test]
+fn after_a_loop_closure_the_published_sigma_includes_how_well_the_map_knows_the_place() {
+    let u = Params::default().uncertainty;
+    let mut checked = 0;
+    for seed in 1..=4 {
+        let mut slam = Hippo3d::new(Params::default()).unwrap();
+        for (odometry, view) in inputs(seed) {
+            if let Some(v) = view {
+                slam.add_view(v).unwrap();
+            }
+            let out = slam.step(&odometry).unwrap();
+            if out.events.iter().any(|e| matches!(e, MapEvent::LoopClosure { .. })) {
+                let map = slam.experience_map().unwrap();
+                let place_m = map.sigma_from_origin_m(out.experience, u.base_m, u.per_metre);
+                assert!(
+                    out.position_sigma_m >= place_m - 1e-12,
+                    "seed {seed}: σ {} m after a closure on a place the map knows to {place_m} m",
+                    out.position_sigma_m
+                );
+                checked += usize::from(place_m > 2.0 * u.base_m);
+            }
+        }
+    }
+    assert!(checked > 0, "some closures are on places the map knows less well than its origin");
+}
