@@ -32,7 +32,7 @@ pub const MAGIC: &[u8; 12] = b"HIPPO3D-MAP\n";
 pub const FORMAT_VERSION: u32 = 9;
 const HEADER_BYTES: usize = 12 + 4 + 8 + 4;
 /// zstd level: maps are written once a dive, read once a dive.
-const ZSTD_LEVEL: i32 = 9;
+const ZSTD_LEVEL: i32 = 19;
 
 /// A map file that cannot be written or used.
 #[derive(Debug, Error)]

@@ -167,7 +167,9 @@ pub struct Geometry {
 }
 
 impl Geometry {
-    /// The `keep` strongest keypoints, their descriptor bytes rounded to a multiple of `step` (1: as they are).
+    /// The `keep` strongest keypoints, their positions rounded to 1/16 pixel (far below a keypoint's own
+    /// precision; a map file compresses the zero low bits) and their descriptor bytes to a multiple of `step`
+    /// (1: as they are).
     fn of(descriptors: &Descriptors, keep: usize, step: u8) -> Self {
         let n = descriptors.keypoints.len();
         if n == 0 || descriptors.compact.len() % n != 0 {
@@ -177,7 +179,7 @@ impl Geometry {
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by(|&a, &b| descriptors.keypoints[b].1.total_cmp(&descriptors.keypoints[a].1).then(a.cmp(&b)));
         order.truncate(keep);
-        let points = order.iter().map(|&i| descriptors.keypoints[i].0).collect();
+        let points = order.iter().map(|&i| descriptors.keypoints[i].0.map(|v| (v * 16.0).round() / 16.0)).collect();
         let step = u16::from(step.max(1));
         let round = |v: u8| {
             let nearest = (u16::from(v) + step / 2) / step * step;
