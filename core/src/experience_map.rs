@@ -41,9 +41,14 @@ pub struct Experience {
     /// Odometry path length at creation, metres.
     #[serde(default)]
     pub path_m: f64,
-    /// One-sigma position uncertainty of the estimate when it was made, metres.
+    /// One-sigma position uncertainty of the estimate when it was made, relative to the map (grown since the
+    /// estimate was last placed), metres.
     #[serde(default)]
     pub sigma_m: f64,
+    /// … and relative to the map's origin (the published σ then: `sigma_m` with the σ of the place the estimate was
+    /// last placed on), metres: how firmly the correction holds it where it was made.
+    #[serde(default)]
+    pub world_sigma_m: f64,
     /// Position in the map frame where it was made (the estimate then, whose σ is `sigma_m`), metres: the
     /// correction holds it there by that σ (`experience_map.made_position_weight`).
     pub made_at: Vector3<f64>,
@@ -55,15 +60,15 @@ pub struct Experience {
 
 impl Experience {
     /// The weight with which the correction holds this experience at `made_at`, relative to a link whose motion
-    /// odometry measured (σ `link_sigma_m`): `scale` × link_sigma_m² / σ², σ its `sigma_m`
+    /// odometry measured (σ `link_sigma_m`): `scale` × link_sigma_m² / σ², σ its `world_sigma_m`
     /// (`experience_map.made_position_weight` is `scale`). So an experience made where the estimate was certain
-    /// (near the start, or just after a recognition placed it) keeps its place where a later, less certain pass
-    /// disagrees with it, and one made after a long dead reckoning gives way. An experience made without a σ (0)
+    /// (near the start) keeps its place where a later, less certain pass disagrees with it, and one made after a
+    /// long dead reckoning gives way, as does one placed on a place the map knew only so well. An experience made without a σ (0)
     /// is not held; the weight is at most [`MAX_MADE_POSITION_WEIGHT`] (a σ of almost nothing, as a corrupt map
     /// may hold, would make it infinite).
     pub fn made_position_weight(&self, link_sigma_m: f64, scale: f64) -> f64 {
-        if scale > 0.0 && self.sigma_m > 0.0 {
-            (scale * (link_sigma_m / self.sigma_m).powi(2)).min(MAX_MADE_POSITION_WEIGHT)
+        if scale > 0.0 && self.world_sigma_m > 0.0 {
+            (scale * (link_sigma_m / self.world_sigma_m).powi(2)).min(MAX_MADE_POSITION_WEIGHT)
         } else {
             0.0
         }
@@ -102,8 +107,10 @@ impl Ord for OrderedSigma {
 pub struct ClosureGate {
     /// Odometry path length now, metres.
     pub path_m: f64,
-    /// One-sigma position uncertainty of the estimate now, metres.
+    /// One-sigma position uncertainty of the estimate now, relative to the map, metres.
     pub sigma_m: f64,
+    /// … and relative to the map's origin (the published σ), metres.
+    pub world_sigma_m: f64,
     /// One-sigma yaw uncertainty of the estimate now, radians.
     pub yaw_sigma_rad: f64,
     /// Depth is measured (a pressure sensor), not integrated: a closure does not move the estimate's depth.
@@ -238,6 +245,9 @@ pub struct ExperienceMap {
     /// The estimate's position σ at the last update, metres (a new experience keeps it).
     #[serde(default)]
     sigma_m: f64,
+    /// … relative to the map's origin, metres (a new experience keeps it too).
+    #[serde(default)]
+    world_sigma_m: f64,
     /// The bounded correction under way, when the map is too large for whole sweeps.
     #[serde(default)]
     correction: Option<Box<Correction>>,
@@ -261,6 +271,8 @@ struct ExperienceMapState {
     #[serde(default)]
     sigma_m: f64,
     #[serde(default)]
+    world_sigma_m: f64,
+    #[serde(default)]
     correction: Option<Box<Correction>>,
 }
 
@@ -280,6 +292,7 @@ impl TryFrom<ExperienceMapState> for ExperienceMap {
             correcting: s.correcting,
             path_m: s.path_m,
             sigma_m: s.sigma_m,
+            world_sigma_m: s.world_sigma_m,
             correction: s.correction,
         };
         map.validate()?;
@@ -340,6 +353,7 @@ impl ExperienceMap {
             correcting: false,
             path_m: 0.0,
             sigma_m: 0.0,
+            world_sigma_m: 0.0,
             correction: None,
         };
         map.push_experience(map_from_start, cell, view, t_us);
@@ -471,6 +485,7 @@ impl ExperienceMap {
     ) -> MapChange {
         self.path_m = gate.path_m;
         self.sigma_m = gate.sigma_m;
+        self.world_sigma_m = gate.world_sigma_m;
         let estimate = self.experiences[self.current].map_from_experience * current_from_body;
         let chosen = self.associated.unwrap_or(self.current);
         let cur = &self.experiences[chosen];
@@ -815,7 +830,7 @@ impl ExperienceMap {
         if self.dims.contains(&0) || !self.cell_size.iter().all(|c| c.is_finite() && *c > 0.0) {
             return Err(MapError::Inconsistent("the pose-cell size is invalid"));
         }
-        if !(self.path_m.is_finite() && self.sigma_m.is_finite()) {
+        if !(self.path_m.is_finite() && self.sigma_m.is_finite() && self.world_sigma_m.is_finite()) {
             return Err(MapError::Inconsistent("the path length or σ is not finite"));
         }
         for (id, link) in self.links.iter().enumerate() {
@@ -841,7 +856,11 @@ impl ExperienceMap {
                 return bad("its pose or where it was made is not finite");
             }
             let cell = [e.cell.x, e.cell.y, e.cell.z, e.cell.yaw];
-            if !(cell.iter().all(|c| c.is_finite()) && e.path_m.is_finite() && e.sigma_m.is_finite()) {
+            if !(cell.iter().all(|c| c.is_finite())
+                && e.path_m.is_finite()
+                && e.sigma_m.is_finite()
+                && e.world_sigma_m.is_finite())
+            {
                 return bad("its cell, path length or σ is not finite");
             }
             for (list, listed, out) in [(&e.links_out, &mut listed_out, true), (&e.links_in, &mut listed_in, false)] {
@@ -934,6 +953,7 @@ impl ExperienceMap {
             t_us,
             path_m: self.path_m,
             sigma_m: self.sigma_m,
+            world_sigma_m: self.world_sigma_m,
             links_out: Vec::new(),
             links_in: Vec::new(),
         });

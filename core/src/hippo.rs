@@ -762,6 +762,7 @@ impl Hippo3d {
         ClosureGate {
             path_m: state.path_m,
             sigma_m: self.position_sigma(state),
+            world_sigma_m: self.published_sigma(state),
             yaw_sigma_rad: self.yaw_sigma(state, input.t_us),
             depth_measured: input.depth_m.is_some(),
             base_m: u.base_m,

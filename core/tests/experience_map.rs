@@ -161,6 +161,7 @@ fn stretch(sigma_m: f64, same_path: bool) -> Stretch {
     let gate = |sigma_m: f64| ClosureGate {
         path_m: 0.0,
         sigma_m,
+        world_sigma_m: sigma_m,
         yaw_sigma_rad: 0.0,
         depth_measured: true,
         base_m: 0.2,
@@ -482,6 +483,7 @@ fn recognised_at(offset: (f64, f64, f64), cell_xy_m: f64) -> bool {
     let gate = ClosureGate {
         path_m: 0.0,
         sigma_m: 1.0,
+        world_sigma_m: 1.0,
         yaw_sigma_rad: 0.1,
         depth_measured: true,
         base_m: 0.2,
@@ -550,4 +552,39 @@ fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_or
     assert!((sigma(&map, c) - 0.7).abs() < 1e-9, "the last corner is now known through the closure: 0.2 + 0.2 + 0.3");
     assert!((sigma(&map, b) - 0.6).abs() < 1e-9, "the corner halfway round is the least certain, either way");
     assert!((sigma(&map, a) - 0.4).abs() < 1e-9);
+}
+
+/// An experience made just after the estimate was placed on a place the map knew only so well is held where it was
+/// made by that σ, not by the small σ relative to the map: a later, better closure can still move it.
+#[test]
+fn an_experience_is_held_where_it_was_made_by_its_sigma_from_the_origin() {
+    use hippo3d_core::experience_map::{ClosureGate, MapChange};
+    let mut map = ExperienceMap::new(
+        &params(),
+        [21, 21, 11, 36],
+        [0.5, 0.25, 10f64.to_radians()],
+        Isometry3::identity(),
+        CELL,
+        None,
+        0,
+    );
+    let gate = ClosureGate {
+        path_m: 0.0,
+        sigma_m: 0.3,
+        world_sigma_m: 1.5,
+        yaw_sigma_rad: 0.02,
+        depth_measured: true,
+        base_m: 0.2,
+        sigmas: 4.0,
+        unmeasured_m: 0.0,
+        chain_start_us: 0,
+    };
+    assert_eq!(map.update(CELL, None, &Isometry3::identity(), 1, gate), MapChange::None);
+    let (id, _) = map.extend(0, level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0), CELL, None, 2, 0.0);
+    let made = &map.experiences()[id];
+    assert_eq!((made.sigma_m, made.world_sigma_m), (0.3, 1.5));
+    let p = params();
+    let hold = made.made_position_weight(p.link_sigma_m, p.made_position_weight);
+    let expected = p.made_position_weight * (p.link_sigma_m / 1.5f64).powi(2);
+    assert!((hold - expected).abs() < 1e-12, "held by σ 1.5 m: {hold} (expected {expected})");
 }
