@@ -449,12 +449,13 @@ fn a_map_with_weak_links_is_solved_to_the_weighted_fixed_point() {
     }
 }
 
-/// `map` with each experience made with the estimate's σ `sigma_m(id)` (metres), as an estimate that knew it
-/// would have made it.
+/// `map` with each experience made with the estimate's σ `sigma_m(id)` (metres; relative to the map and to its
+/// origin alike, as before any placement), as an estimate that knew it would have made it.
 fn made_with_sigmas(map: &ExperienceMap, sigma_m: impl Fn(usize) -> f64) -> ExperienceMap {
     let mut state = serde_json::to_value(map).expect("a map serialises");
     for (id, e) in state["experiences"].as_array_mut().expect("experiences").iter_mut().enumerate() {
         e["sigma_m"] = serde_json::json!(sigma_m(id));
+        e["world_sigma_m"] = serde_json::json!(sigma_m(id));
     }
     serde_json::from_value(state).expect("the map is still whole")
 }
