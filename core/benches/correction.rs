@@ -2,7 +2,9 @@
 //! experiences (the bounded solve), and at 300 (a small map: the whole sweeps of old). The map is a drifted ring
 //! closed at its start; a step is one `ExperienceMap::correct` call, and when the correction finishes the map is
 //! restored (untimed) to its state just after the closure. `cargo bench -p hippo3d-core --bench correction`; the
-//! example `correction_scaling` reports p50/p99 and the steps to converge.
+//! example `correction_scaling` reports p50/p99 and the steps to converge. Also timed: the σ of the experience
+//! halfway round the ring from the origin (`ExperienceMap::sigma_from_origin_m`, the search a move of the estimate
+//! to an older experience runs, at its worst: all of the ring is searched).
 
 use std::time::{Duration, Instant};
 
@@ -60,5 +62,17 @@ fn correction_step(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, correction_step);
+fn sigma_from_origin(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sigma_from_origin");
+    group.sample_size(20).measurement_time(Duration::from_secs(5));
+    for n in [1_000, 10_000, 100_000] {
+        let map = closed_ring(n);
+        group.bench_function(BenchmarkId::from_parameter(n), |b| {
+            b.iter(|| black_box(map.sigma_from_origin_m(black_box(n / 2), 0.2, 0.01)))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, correction_step, sigma_from_origin);
 criterion_main!(benches);

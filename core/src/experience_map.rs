@@ -49,8 +49,8 @@ pub struct Experience {
     /// last placed on), metres: how firmly the correction holds it where it was made.
     #[serde(default)]
     pub world_sigma_m: f64,
-    /// Position in the map frame where it was made (the estimate then, whose σ is `sigma_m`), metres: the
-    /// correction holds it there by that σ (`experience_map.made_position_weight`).
+    /// Position in the map frame where it was made (the estimate then, whose σ from the origin is `world_sigma_m`),
+    /// metres: the correction holds it there by that σ (`experience_map.made_position_weight`).
     pub made_at: Vector3<f64>,
     /// Links from this experience, by id.
     pub(crate) links_out: Vec<usize>,
@@ -63,9 +63,9 @@ impl Experience {
     /// odometry measured (σ `link_sigma_m`): `scale` × link_sigma_m² / σ², σ its `world_sigma_m`
     /// (`experience_map.made_position_weight` is `scale`). So an experience made where the estimate was certain
     /// (near the start) keeps its place where a later, less certain pass disagrees with it, and one made after a
-    /// long dead reckoning gives way, as does one placed on a place the map knew only so well. An experience made without a σ (0)
-    /// is not held; the weight is at most [`MAX_MADE_POSITION_WEIGHT`] (a σ of almost nothing, as a corrupt map
-    /// may hold, would make it infinite).
+    /// long dead reckoning gives way, as does one made just after a placement on a place the map knew only so well.
+    /// An experience made without a σ (0) is not held; the weight is at most [`MAX_MADE_POSITION_WEIGHT`] (a σ of
+    /// almost nothing, as a corrupt map may hold, would make it infinite).
     pub fn made_position_weight(&self, link_sigma_m: f64, scale: f64) -> f64 {
         if scale > 0.0 && self.world_sigma_m > 0.0 {
             (scale * (link_sigma_m / self.world_sigma_m).powi(2)).min(MAX_MADE_POSITION_WEIGHT)
@@ -684,7 +684,8 @@ impl ExperienceMap {
     /// path, links taken both ways). So, on a loop closed at the origin, the experiences of the loop are the least
     /// certain halfway round; one made late in a first lap becomes certain once a closure joins it to the start.
     /// An estimate placed on an experience inherits this σ: the map corrects where its places are, but only as well
-    /// as its links know them.
+    /// as its links know them. The search is over the whole map at worst (`cargo bench -p hippo3d-core --bench
+    /// correction -- sigma_from_origin`: 0.23 ms at 10⁴ experiences, 5 ms at 10⁵ on a 2-core x86 machine).
     /// # Panics
     /// If `id` is not an experience of this map.
     pub fn sigma_from_origin_m(&self, id: usize, base_m: f64, per_metre: f64) -> f64 {
