@@ -11,18 +11,15 @@ fn params() -> ExperienceMapParams {
     ExperienceMapParams { max_sweeps_per_step: 10_000, ..ExperienceMapParams::default() }
 }
 
+/// An empty map of 21×21×11×36 pose cells of 0.5 m × 0.25 m × 10°, its first experience at the origin.
+fn map_at_origin(params: &ExperienceMapParams) -> ExperienceMap {
+    ExperienceMap::new(params, [21, 21, 11, 36], [0.5, 0.25, 10f64.to_radians()], Isometry3::identity(), CELL, None, 0)
+}
+
 /// A 10 m square flown with a yaw drift of 1.5° per experience and a 2 % scale error, as dead reckoning
 /// measures it; returns the map with the true positions of its experiences.
 fn drifted_square(per_side: usize) -> (ExperienceMap, Vec<Vector3<f64>>) {
-    let mut map = ExperienceMap::new(
-        &params(),
-        [21, 21, 11, 36],
-        [0.5, 0.25, 10f64.to_radians()],
-        Isometry3::identity(),
-        CELL,
-        None,
-        0,
-    );
+    let mut map = map_at_origin(&params());
     let step = 10.0 / per_side as f64;
     let mut truth = vec![Vector3::zeros()];
     let mut true_pose = Isometry3::identity();
@@ -92,15 +89,7 @@ fn the_anchor_never_moves() {
 #[test]
 fn correction_stops_when_moves_are_tiny_and_a_sweep_cap_bounds_a_step() {
     let capped = ExperienceMapParams { max_sweeps_per_step: 3, ..ExperienceMapParams::default() };
-    let mut map = ExperienceMap::new(
-        &capped,
-        [21, 21, 11, 36],
-        [0.5, 0.25, 10f64.to_radians()],
-        Isometry3::identity(),
-        CELL,
-        None,
-        0,
-    );
+    let mut map = map_at_origin(&capped);
     let (a, _) = map.extend(0, level_pose(Vector3::new(1.0, 0.0, 0.0), 0.0), CELL, None, 0, 0.0);
     map.close_loop(a, 0, level_pose(Vector3::new(-1.5, 0.0, 0.0), 0.0), 0, 0.0);
     let (sweeps, _) = map.correct();
@@ -529,15 +518,7 @@ fn an_experience_is_matched_within_per_axis_thresholds_in_metres_and_radians() {
 fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_origin() {
     // A 40 m loop of four 10 m links back to the start: σ grows by 2 % of each link, and a lock loss on the
     // third adds 0.5 m.
-    let mut map = ExperienceMap::new(
-        &params(),
-        [21, 21, 11, 36],
-        [0.5, 0.25, 10f64.to_radians()],
-        Isometry3::identity(),
-        CELL,
-        None,
-        0,
-    );
+    let mut map = map_at_origin(&params());
     let side = |turn: f64| level_pose(Vector3::new(10.0, 0.0, 0.0), turn);
     let half_pi = std::f64::consts::FRAC_PI_2;
     let (a, _) = map.extend(0, side(half_pi), CELL, None, 1, 0.0);
@@ -559,15 +540,7 @@ fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_or
 #[test]
 fn an_experience_is_held_where_it_was_made_by_its_sigma_from_the_origin() {
     use hippo3d_core::experience_map::{ClosureGate, MapChange};
-    let mut map = ExperienceMap::new(
-        &params(),
-        [21, 21, 11, 36],
-        [0.5, 0.25, 10f64.to_radians()],
-        Isometry3::identity(),
-        CELL,
-        None,
-        0,
-    );
+    let mut map = map_at_origin(&params());
     let gate = ClosureGate {
         path_m: 0.0,
         sigma_m: 0.3,
