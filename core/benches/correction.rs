@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use hippo3d_core::experience_map::{level_pose, ExperienceMap};
-use hippo3d_core::params::ExperienceMapParams;
+use hippo3d_core::params::{ExperienceMapParams, UncertaintyParams};
 use hippo3d_core::pose_cells::CellCoord;
 use nalgebra::{Isometry3, Vector3};
 
@@ -67,8 +67,9 @@ fn sigma_from_origin(c: &mut Criterion) {
     group.sample_size(20).measurement_time(Duration::from_secs(5));
     for n in [1_000, 10_000, 100_000] {
         let map = closed_ring(n);
+        let u = UncertaintyParams::default();
         group.bench_function(BenchmarkId::from_parameter(n), |b| {
-            b.iter(|| black_box(map.sigma_from_origin_m(black_box(n / 2), 0.2, 0.01)))
+            b.iter(|| black_box(map.sigma_from_origin_m(black_box(n / 2), &u)))
         });
     }
     group.finish();

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::correction::{Correction, CorrectionError, Progress, UNITS_PER_LINK_RELAXATION};
-use super::params::{ExperienceMapParams, Params};
+use super::params::{ExperienceMapParams, Params, UncertaintyParams};
 use super::pose_cells::{wrapped_delta, CellCoord};
 
 /// One experience.
@@ -677,44 +677,56 @@ impl ExperienceMap {
     }
 
     /// How well the map knows where experience `id` is in the map's frame: the one-sigma position uncertainty of its
-    /// place relative to the first experience (the map's origin, known to `base_m`), metres. A link adds to it
-    /// the σ of its motion, `per_metre` of its horizontal length (as the estimate's σ grows with the path) plus
-    /// what odometry did not measure ([`Link::unmeasured_m`]: a lock loss, a recognition's placement), and the
-    /// experience is as certain as the least uncertain chain of links from the origin to it (Dijkstra's shortest
-    /// path, links taken both ways). So, on a loop closed at the origin, the experiences of the loop are the least
-    /// certain halfway round; one made late in a first lap becomes certain once a closure joins it to the start.
-    /// An estimate placed on an experience inherits this σ: the map corrects where its places are, but only as well
-    /// as its links know them. The search is over the whole map at worst (`cargo bench -p hippo3d-core --bench
-    /// correction -- sigma_from_origin`: 0.23 ms at 10⁴ experiences, 5 ms at 10⁵ on a 2-core x86 machine).
+    /// place relative to the first experience (the map's origin, known to `u.base_m`), metres. A link adds to it
+    /// the σ of its motion as the estimate's σ grows ([`UncertaintyParams`]): `per_metre` of its horizontal length
+    /// plus what odometry did not measure ([`Link::unmeasured_m`]: a lock loss, a recognition's placement), which
+    /// add up along a chain, and the velocity noise's random walk over the time it spans
+    /// (`random_walk_m_per_sqrt_s`), which adds in quadrature to their sum (at most the estimate's σ over the same
+    /// motion, which takes the random walk step by step). The experience is as certain as the least uncertain
+    /// chain of links from the origin to it (Dijkstra's search on that σ, links taken both ways). So, on a loop
+    /// closed at the origin, the experiences of the loop are the least certain halfway round; one made late in a
+    /// first lap becomes certain once a closure joins it to the start. An estimate placed on an experience
+    /// inherits this σ: the map corrects where its places are, but only as well as its links know them. The search
+    /// is over the whole map at worst (`cargo bench -p hippo3d-core --bench correction -- sigma_from_origin`:
+    /// 0.23 ms at 10⁴ experiences, 5 ms at 10⁵ on a 2-core x86 machine).
     /// # Panics
     /// If `id` is not an experience of this map.
-    pub fn sigma_from_origin_m(&self, id: usize, base_m: f64, per_metre: f64) -> f64 {
+    pub fn sigma_from_origin_m(&self, id: usize, u: &UncertaintyParams) -> f64 {
         assert!(id < self.experiences.len(), "experience {id} is not in the map");
-        let growth = |l: &Link| per_metre * l.from_to.translation.vector.xy().norm() + l.unmeasured_m;
-        let mut sigma = vec![f64::INFINITY; self.experiences.len()];
+        let rw2 = u.random_walk_m_per_sqrt_s * u.random_walk_m_per_sqrt_s;
+        // Per link: the σ that adds up (metres) and the random walk's variance (m²), over the time from its source
+        // experience to when the link was made (the motion it carries).
+        let growth = |l: &Link| {
+            let spans_s = l.t_us.abs_diff(self.experiences[l.from].t_us) as f64 * 1e-6;
+            (u.per_metre * l.from_to.translation.vector.xy().norm() + l.unmeasured_m, rw2 * spans_s)
+        };
+        let sigma_of = |(summed, variance): (f64, f64)| (summed * summed + variance).sqrt();
+        let mut best = vec![(f64::INFINITY, 0.0); self.experiences.len()];
         let mut frontier = std::collections::BinaryHeap::new();
-        sigma[0] = base_m;
-        frontier.push(std::cmp::Reverse(OrderedSigma(base_m, 0)));
+        best[0] = (u.base_m, 0.0);
+        frontier.push(std::cmp::Reverse(OrderedSigma(u.base_m, 0)));
         while let Some(std::cmp::Reverse(OrderedSigma(s, e))) = frontier.pop() {
             if e == id {
                 return s;
             }
-            if s > sigma[e] {
+            if s > sigma_of(best[e]) {
                 continue;
             }
+            let (summed, variance) = best[e];
             let ex = &self.experiences[e];
             for &l in ex.links_out.iter().chain(&ex.links_in) {
                 let link = &self.links[l];
                 let next = if link.from == e { link.to } else { link.from };
-                let through = s + growth(link);
-                if through < sigma[next] {
-                    sigma[next] = through;
-                    frontier.push(std::cmp::Reverse(OrderedSigma(through, next)));
+                let (add, add_variance) = growth(link);
+                let through = (summed + add, variance + add_variance);
+                if sigma_of(through) < sigma_of(best[next]) {
+                    best[next] = through;
+                    frontier.push(std::cmp::Reverse(OrderedSigma(sigma_of(through), next)));
                 }
             }
         }
         // Unreachable in a valid map (every experience was made from an older one); its own σ then.
-        self.experiences[id].sigma_m.max(base_m)
+        self.experiences[id].sigma_m.max(u.base_m)
     }
 
     /// Adds an experience at `from · from_to`, linked from `from` (`unmeasured_m`: see [`Link::unmeasured_m`]);

@@ -633,7 +633,7 @@ impl Hippo3d {
             depth_m: input.depth_m,
             position,
             odom_at_experience: prev.odom_at_experience,
-            sigma_growth_m: prev.sigma_growth_m + self.sigma_growth(step_ned.x.hypot(step_ned.y), dt_s, input),
+            sigma_growth_m: self.grown_sigma(prev.sigma_growth_m, step_ned.x.hypot(step_ned.y), dt_s, input),
             closure_t_us: prev.closure_t_us,
             sigma_since_us: prev.sigma_since_us,
             map_sigma_m: prev.map_sigma_m,
@@ -880,13 +880,17 @@ impl Hippo3d {
         events.push(MapEvent::LoopClosure { from, to: fix.experience, jump_m });
     }
 
-    /// The growth of the position σ over one sample: `per_metre` of the horizontal path (depth comes from the
-    /// pressure sensor and does not drift), `per_second` of the time, and the motion odometry did not measure
-    /// (`bridged_mps` per second bridged, `lost_mps` per second lost, `camera_mps` per second the camera measured),
-    /// metres.
-    fn sigma_growth(&self, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
+    /// The position σ's growth (above the floor) after one sample, from `growth_m` before it: the velocity noise's
+    /// random walk over the measured time in quadrature (`random_walk_m_per_sqrt_s`, on the whole σ), then
+    /// `per_metre` of the horizontal path (depth comes from the pressure sensor and does not drift), `per_second`
+    /// of the time, and the motion odometry did not measure (`bridged_mps` per second bridged, `lost_mps` per second
+    /// lost, `camera_mps` per second the camera measured), metres.
+    fn grown_sigma(&self, growth_m: f64, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
-        u.per_metre * horizontal_m + u.per_second * dt_s + self.unmeasured_growth(input)
+        let measured_s = (dt_s - input.bridged_s - input.lost_s - input.camera_s).max(0.0);
+        let sigma = u.base_m + growth_m;
+        let noisy = (sigma * sigma + u.random_walk_m_per_sqrt_s.powi(2) * measured_s).sqrt() - u.base_m;
+        noisy + u.per_metre * horizontal_m + u.per_second * dt_s + self.unmeasured_growth(input)
     }
 
     /// The growth of the position σ over one sample from the motion the DVL did not measure: `bridged_mps` per
@@ -911,9 +915,8 @@ impl Hippo3d {
 
     /// [`ExperienceMap::sigma_from_origin_m`] of experience `id`, with the estimate's σ model, metres.
     fn sigma_from_origin_m(&self, id: usize) -> f64 {
-        let u = &self.params.uncertainty;
         let map = self.map.as_ref().expect("the map exists once odometry has started");
-        map.sigma_from_origin_m(id, u.base_m, u.per_metre)
+        map.sigma_from_origin_m(id, &self.params.uncertainty)
     }
 
     /// One-sigma yaw uncertainty at `t_us`: the floor plus the growth with time since the last loop closure, radians.

@@ -287,6 +287,11 @@ pub struct UncertaintyParams {
     pub per_metre: f64,
     /// Growth of σ per second, metres per second.
     pub per_second: f64,
+    /// White noise on the measured velocity, as a velocity random walk: σ² grows by its square per second of
+    /// measured odometry (σ_v·√Δt of a sensor with speed noise σ_v sampled every Δt), metres per √second. The terms
+    /// above add to σ (errors that persist, like a scale error, grow with the path); this one adds in quadrature
+    /// (independent noise averages out: after t seconds it alone gives this × √t).
+    pub random_walk_m_per_sqrt_s: f64,
     /// Growth of σ per second of a DVL gap bridged with the last body velocity (the speed error of that hold),
     /// metres per second.
     pub bridged_mps: f64,
@@ -316,6 +321,7 @@ impl Default for UncertaintyParams {
             base_m: 0.2,
             per_metre: 0.01,
             per_second: 0.0,
+            random_walk_m_per_sqrt_s: 0.0045,
             bridged_mps: 0.1,
             lost_mps: 0.25,
             camera_mps: 0.05,
@@ -486,6 +492,7 @@ impl Params {
         positive("uncertainty.base_m", u.base_m)?;
         non_negative("uncertainty.per_metre", u.per_metre)?;
         non_negative("uncertainty.per_second", u.per_second)?;
+        non_negative("uncertainty.random_walk_m_per_sqrt_s", u.random_walk_m_per_sqrt_s)?;
         non_negative("uncertainty.bridged_mps", u.bridged_mps)?;
         non_negative("uncertainty.lost_mps", u.lost_mps)?;
         non_negative("uncertainty.camera_mps", u.camera_mps)?;

@@ -1,7 +1,7 @@
 //! The experience map: Eq. 10 correction, the anchor, yaw averaging.
 
 use hippo3d_core::experience_map::{circular_mean, level_pose, mean_yaw, yaw_of, ExperienceMap};
-use hippo3d_core::params::ExperienceMapParams;
+use hippo3d_core::params::{ExperienceMapParams, UncertaintyParams};
 use hippo3d_core::pose_cells::CellCoord;
 use nalgebra::{Isometry3, Quaternion, UnitQuaternion, Vector3};
 
@@ -524,7 +524,8 @@ fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_or
     let (a, _) = map.extend(0, side(half_pi), CELL, None, 1, 0.0);
     let (b, _) = map.extend(a, side(half_pi), CELL, None, 2, 0.0);
     let (c, _) = map.extend(b, side(half_pi), CELL, None, 3, 0.5);
-    let sigma = |map: &ExperienceMap, id| map.sigma_from_origin_m(id, 0.2, 0.02);
+    let u = UncertaintyParams { base_m: 0.2, per_metre: 0.02, random_walk_m_per_sqrt_s: 0.0, ..Default::default() };
+    let sigma = |map: &ExperienceMap, id| map.sigma_from_origin_m(id, &u);
     assert!((sigma(&map, 0) - 0.2).abs() < 1e-12, "the origin is known to the floor");
     assert!((sigma(&map, b) - 0.6).abs() < 1e-9, "two 10 m links: 0.2 + 2 × 0.2");
     assert!((sigma(&map, c) - 1.3).abs() < 1e-9, "and the lock loss: + 0.2 + 0.5");
@@ -533,6 +534,27 @@ fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_or
     assert!((sigma(&map, c) - 0.7).abs() < 1e-9, "the last corner is now known through the closure: 0.2 + 0.2 + 0.3");
     assert!((sigma(&map, b) - 0.6).abs() < 1e-9, "the corner halfway round is the least certain, either way");
     assert!((sigma(&map, a) - 0.4).abs() < 1e-9);
+}
+
+/// White noise on the velocity averages out: along a chain of links its random walk adds in quadrature over the
+/// time the links span (σ_v·√t), while the errors that persist (per metre, unmeasured) add up to the floor.
+#[test]
+fn the_velocity_noise_of_a_chain_of_links_adds_in_quadrature_over_its_time() {
+    let mut map = map_at_origin(&params());
+    let ahead = level_pose(Vector3::new(10.0, 0.0, 0.0), 0.0);
+    // Four links of 25 s each (the origin was made at t = 0).
+    let mut last = 0;
+    for k in 1..=4u64 {
+        last = map.extend(last, ahead, CELL, None, k * 25_000_000, 0.0).0;
+    }
+    let noise_only =
+        UncertaintyParams { base_m: 0.2, per_metre: 0.0, random_walk_m_per_sqrt_s: 0.05, ..Default::default() };
+    let noise_m2 = 0.05f64.powi(2) * 100.0;
+    let expected = (0.2f64.powi(2) + noise_m2).sqrt();
+    assert!((map.sigma_from_origin_m(last, &noise_only) - expected).abs() < 1e-9, "√(0.2² + 0.05² × 100 s)");
+    let both = UncertaintyParams { per_metre: 0.01, ..noise_only };
+    let expected = ((0.2f64 + 0.4).powi(2) + noise_m2).sqrt();
+    assert!((map.sigma_from_origin_m(last, &both) - expected).abs() < 1e-9, "with 1 % of 40 m added to the floor");
 }
 
 /// An experience made just after the estimate was placed on a place the map knew only so well is held where it was

@@ -179,8 +179,11 @@ fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
         lost_s: unmeasured[1],
         camera_s: unmeasured[2],
     };
+    // Without the velocity noise's random walk, which grows σ over the measured seconds only, in quadrature.
+    let mut params = Params::default();
+    params.uncertainty.random_walk_m_per_sqrt_s = 0.0;
     let sigma_after = |unmeasured: [f64; 3]| {
-        let mut slam = Hippo3d::new(Params::default()).unwrap();
+        let mut slam = Hippo3d::new(params.clone()).unwrap();
         slam.step(&sample(1_000_000, [0.0; 3])).unwrap();
         slam.step(&sample(1_100_000, [0.0; 3])).unwrap();
         slam.step(&sample(5_100_000, unmeasured)).unwrap().position_sigma_m
@@ -194,6 +197,33 @@ fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
         assert!((grown - 3.9 * rate).abs() < 1e-9, "{unmeasured:?}: σ grew {grown} m, {} m expected", 3.9 * rate);
     }
     assert!(u.camera_mps < u.bridged_mps && u.bridged_mps < u.lost_mps);
+}
+
+/// White noise on the velocity averages out: alone, it grows the position σ as a random walk, σ² by its square
+/// per second, not with the path.
+#[test]
+fn the_velocity_noise_grows_the_position_sigma_as_a_random_walk() {
+    let mut params = Params::default();
+    params.uncertainty.per_metre = 0.0;
+    params.uncertainty.random_walk_m_per_sqrt_s = 0.05;
+    let mut slam = Hippo3d::new(params.clone()).unwrap();
+    let mut sigma = 0.0;
+    for k in 0..=1000u64 {
+        let out = slam
+            .step(&OdometryInput {
+                t_us: 1_000_000 + k * 100_000,
+                motion: BodyMotion::Delta(Vector3::new(0.05, 0.0, 0.0)),
+                ned_from_body: UnitQuaternion::identity(),
+                depth_m: Some(3.0),
+                bridged_s: 0.0,
+                lost_s: 0.0,
+                camera_s: 0.0,
+            })
+            .unwrap();
+        sigma = out.position_sigma_m;
+    }
+    let expected = (0.2f64.powi(2) + 0.05f64.powi(2) * 100.0).sqrt();
+    assert!((sigma - expected).abs() < 1e-6, "after 100 s: σ {sigma} m, √(0.2² + 0.05² × 100) = {expected} m expected");
 }
 
 /// A loop closure places the estimate on a place of the map, which the map itself knows only so well: the published
@@ -211,7 +241,7 @@ fn after_a_loop_closure_the_published_sigma_includes_how_well_the_map_knows_the_
             let out = slam.step(&odometry).unwrap();
             if out.events.iter().any(|e| matches!(e, MapEvent::LoopClosure { .. })) {
                 let map = slam.experience_map().unwrap();
-                let place_m = map.sigma_from_origin_m(out.experience, u.base_m, u.per_metre);
+                let place_m = map.sigma_from_origin_m(out.experience, &u);
                 assert!(
                     out.position_sigma_m >= place_m - 1e-12,
                     "seed {seed}: σ {} m after a closure on a place the map knows to {place_m} m",

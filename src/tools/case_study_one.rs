@@ -558,8 +558,10 @@ impl Variant {
             Variant::GyroBias => {
                 s.yaw_rate_noise_radps = GYRO_NOISE_RADPS;
                 s.yaw_rate_bias_radps = GYRO_BIAS_RADPS;
-                // The SLAM is told its heading drifts (the shipped default, about this gyro's bias).
+                // The SLAM is told its heading drifts (the shipped default, about this gyro's bias), and so its
+                // position drifts with the path.
                 c.slam.uncertainty.yaw_per_second = crate::core::Params::default().uncertainty.yaw_per_second;
+                c.slam.uncertainty.per_metre = GYRO_BIAS_PER_METRE;
             }
             Variant::PerVisit => s.wrong_template_persistence = Persistence::Visit,
             Variant::Uniform => s.wrong_templates = WrongTemplates::Uniform,
@@ -569,6 +571,7 @@ impl Variant {
                 s.yaw_rate_bias_radps = 0.0;
                 // The SLAM is told its odometry is good (honest σ): a recognition then hardly moves it.
                 c.slam.uncertainty.per_metre = PERFECT_PER_METRE;
+                c.slam.uncertainty.random_walk_m_per_sqrt_s = 0.0;
                 c.slam.uncertainty.yaw_per_second = 0.0;
                 return (c, 0.0);
             }
@@ -580,6 +583,10 @@ impl Variant {
 /// The `gyro-bias` variant's gyro: white noise, radians per second, and a constant bias, radians per second.
 const GYRO_NOISE_RADPS: f64 = 0.005;
 const GYRO_BIAS_RADPS: f64 = 0.0003;
+
+/// The `gyro-bias` variant's position σ growth with the path, metres per metre: a heading that drifts turns the
+/// path's length into position error (the growth this benchmark ran with before its σ became a random walk).
+const GYRO_BIAS_PER_METRE: f64 = 0.005;
 
 /// The `perfect` variant's position σ growth, metres per metre of path: odometry known to be good.
 const PERFECT_PER_METRE: f64 = 0.001;
