@@ -263,6 +263,11 @@ pub struct Hippo3d {
     /// The current visit of a view cell: its consecutive observations so far.
     #[serde(default)]
     visit: Option<ViewVisit>,
+    /// The view cell learned last, with the odometry pose (NED metres, yaw radians) and the time (µs) of its first
+    /// observation, until the map makes its experience: that experience is placed where the view was learned, not
+    /// where its confirmations (`experience_map.view_confirmations`) came in.
+    #[serde(default)]
+    learning: Option<(usize, Isometry3<f64>, u64)>,
 }
 
 /// Consecutive observations of one view cell, with the odometry poses (NED metres, yaw radians) of the first and
@@ -497,6 +502,7 @@ impl Hippo3d {
             depth_datum_m: None,
             reanchor: Relocalisation::default(),
             visit: None,
+            learning: None,
             params,
         })
     }
@@ -537,6 +543,7 @@ impl Hippo3d {
         self.active_view = None;
         self.view_streak = None;
         self.visit = None;
+        self.learning = None;
         self.last_view_us = None;
         self.last_view_t_us = None;
         self.relocalisation = Some(Relocalisation::default());
@@ -664,6 +671,7 @@ impl Hippo3d {
         let mut recognised = Vec::new();
         if input.lost_s > 0.0 {
             self.visit = None; // odometry cannot relate the places before the loss to the body now
+            self.learning = None;
         }
         let odom_now = level_pose(position, yaw_now);
         let mut ended_visit = None;
@@ -676,6 +684,7 @@ impl Hippo3d {
                 ViewVisit::observe(&mut self.visit, activation.cell, activation.is_new, odom_now, measured, outlasts)
                     .or(ended_visit);
             if activation.is_new {
+                self.learning = Some((activation.cell, odom_now, input.t_us));
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
                 recognised.push((activation.cell, recognised_at(&odom_now, &view)));
@@ -730,8 +739,21 @@ impl Hippo3d {
         }
         let gate = self.closure_gate(&state, input);
         let map = self.map.as_mut().expect("the map exists once odometry has started");
-        let current_from_body = state.odom_at_experience.inverse() * odom_now;
-        let change = map.update(centre, self.active_view, &current_from_body, input.t_us, gate);
+        // A view cell learned since the newest experience was made and now the map's view, which has no experience
+        // yet (so the map makes one): it is made where and when the view was first seen.
+        let newest_us = map.experiences().last().map_or(0, |e| e.t_us);
+        let learned = self
+            .learning
+            .filter(|&(cell, _, t_us)| {
+                Some(cell) == self.active_view && t_us >= newest_us && map.experiences_of_view(cell).is_empty()
+            })
+            .map(|(_, pose, t_us)| (pose, t_us));
+        let (made_odom, made_us) = learned.unwrap_or((odom_now, input.t_us));
+        let current_from_body = state.odom_at_experience.inverse() * made_odom;
+        let change = map.update(centre, self.active_view, &current_from_body, made_us, gate);
+        if let MapChange::Created { .. } = change {
+            self.learning = None;
+        }
         if let (MapChange::Associated { to, .. } | MapChange::Moved { to, .. }, Some(visit)) =
             (&change, &mut self.visit)
         {
@@ -741,7 +763,9 @@ impl Hippo3d {
         }
         // A choice of the pose cells, linked or not, defers the re-anchoring to the next step, as a move always has.
         moved |= matches!(change, MapChange::Associated { .. } | MapChange::Moved { .. });
-        self.apply_map_change(change, &mut state, odom_now, published_before, input.t_us, false, &mut events);
+        // (Only a creation reads `made_odom`, the odometry pose of the new experience; with a learned view, the
+        // change is one.)
+        self.apply_map_change(change, &mut state, made_odom, published_before, input.t_us, false, &mut events);
         let reanchor_m = self.params.relocalisation.reanchor_sigma_m;
         if reanchor_m <= 0.0 || state.unverified_m < reanchor_m {
             self.reanchor.recognitions.clear();
@@ -1183,6 +1207,12 @@ impl Hippo3d {
         }
         if self.active_view.is_some_and(|v| v >= n_views) || self.view_streak.is_some_and(|(v, _)| v >= n_views) {
             return inconsistent("the current view cell does not exist");
+        }
+        if let Some((cell, pose, _)) = &self.learning {
+            let finite = pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite());
+            if *cell >= n_views || !finite {
+                return inconsistent("the view cell being learned does not fit the map");
+            }
         }
         if let Some(visit) = &self.visit {
             let poses_finite = [&visit.first, &visit.last]

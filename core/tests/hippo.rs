@@ -199,6 +199,48 @@ fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
     assert!(u.camera_mps < u.bridged_mps && u.bridged_mps < u.lost_mps);
 }
 
+/// A view that the map takes only after several observations (`view_confirmations`) is learned at its first one:
+/// its experience is made where and when the view was first seen, so that a later visit's placement compares with
+/// the place the template shows, not with where the confirmations came in.
+#[test]
+fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen() {
+    let mut params = Params::default();
+    params.experience_map.view_confirmations = 3;
+    let mut slam = Hippo3d::new(params).unwrap();
+    let t_of = |k: u64| 1_000_000 + k * 100_000;
+    let (mut made, mut published_x) = (None, 0.0);
+    for k in 0..10u64 {
+        if (5..8).contains(&k) {
+            slam.add_view(ViewInput::unmeasured(t_of(k), 42, 1.0)).unwrap();
+        }
+        let out = slam
+            .step(&OdometryInput {
+                t_us: t_of(k),
+                motion: BodyMotion::Delta(Vector3::new(if k == 0 { 0.0 } else { 0.1 }, 0.0, 0.0)),
+                ned_from_body: UnitQuaternion::identity(),
+                depth_m: Some(3.0),
+                bridged_s: 0.0,
+                lost_s: 0.0,
+                camera_s: 0.0,
+            })
+            .unwrap();
+        for e in &out.events {
+            if let MapEvent::NewExperience { id, view: Some(_) } = e {
+                made = Some((k, *id));
+            }
+        }
+        published_x = out.map_from_body.translation.vector.x;
+    }
+    let (k, id) = made.expect("the view's experience");
+    assert_eq!(k, 7, "made when the third observation confirmed the view");
+    let e = &slam.experience_map().unwrap().experiences()[id];
+    let x = e.map_from_experience.translation.vector.x;
+    assert!((x - 0.5).abs() < 1e-9, "made at 0.5 m, where the view was first seen, not at {x} m");
+    assert_eq!(e.t_us, t_of(5));
+    // The estimate goes on from it by the odometry since: no jump, 0.9 m after nine steps.
+    assert!((published_x - 0.9).abs() < 1e-9, "published at {published_x} m");
+}
+
 /// White noise on the velocity averages out: alone, it grows the position σ as a random walk, σ² by its square
 /// per second, not with the path.
 #[test]
