@@ -241,6 +241,42 @@ fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen
     assert!((published_x - 0.9).abs() < 1e-9, "published at {published_x} m");
 }
 
+/// Motion lost between a view's first observation and its confirmation: odometry cannot relate where the view
+/// was first seen to the body now, so its experience is made where the confirmation came in.
+#[test]
+fn a_view_learned_before_lost_motion_has_its_experience_made_at_its_confirmation() {
+    let mut params = Params::default();
+    params.experience_map.view_confirmations = 3;
+    let mut slam = Hippo3d::new(params).unwrap();
+    let t_of = |k: u64| 1_000_000 + k * 100_000;
+    let mut made = None;
+    for k in 0..10u64 {
+        if (5..8).contains(&k) {
+            slam.add_view(ViewInput::unmeasured(t_of(k), 42, 1.0)).unwrap();
+        }
+        let out = slam
+            .step(&OdometryInput {
+                t_us: t_of(k),
+                motion: BodyMotion::Delta(Vector3::new(if k == 0 { 0.0 } else { 0.1 }, 0.0, 0.0)),
+                ned_from_body: UnitQuaternion::identity(),
+                depth_m: Some(3.0),
+                bridged_s: 0.0,
+                // Half of the interval before the second observation was lost.
+                lost_s: if k == 6 { 0.05 } else { 0.0 },
+                camera_s: 0.0,
+            })
+            .unwrap();
+        for e in &out.events {
+            if let MapEvent::NewExperience { id, view: Some(_) } = e {
+                made = Some(*id);
+            }
+        }
+    }
+    let map = slam.experience_map().unwrap();
+    let e = &map.experiences()[made.expect("the view's experience")];
+    assert_eq!(e.t_us, t_of(7), "made at the confirmation, after the loss");
+}
+
 /// White noise on the velocity averages out: alone, it grows the position σ as a random walk, σ² by its square
 /// per second, not with the path.
 #[test]
