@@ -199,31 +199,38 @@ fn the_position_sigma_grows_by_each_unmeasured_second_at_its_rate() {
     assert!(u.camera_mps < u.bridged_mps && u.bridged_mps < u.lost_mps);
 }
 
-/// A view that the map takes only after several observations (`view_confirmations`) is learned at its first one:
-/// its experience is made where and when the view was first seen, so that a later visit's placement compares with
-/// the place the template shows, not with where the confirmations came in.
-#[test]
-fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen() {
+/// A level sample `forward_m` ahead at `t_us` (µs), of which `lost_s` seconds of motion were lost.
+fn ahead(t_us: u64, forward_m: f64, lost_s: f64) -> OdometryInput {
+    OdometryInput {
+        t_us,
+        motion: BodyMotion::Delta(Vector3::new(forward_m, 0.0, 0.0)),
+        ned_from_body: UnitQuaternion::identity(),
+        depth_m: Some(3.0),
+        bridged_s: 0.0,
+        lost_s,
+        camera_s: 0.0,
+    }
+}
+
+/// The time of step `k` of [`view_confirmed_late`], µs.
+fn t_of(k: u64) -> u64 {
+    1_000_000 + k * 100_000
+}
+
+/// Ten steps of 0.1 m north at 10 Hz with a new view observed at steps 5, 6 and 7 and taken after three
+/// observations; `lost_s` of motion lost at step `lost.0`. Returns the SLAM, the step at which the view's experience
+/// was made and its id, and the published north at the end, metres.
+fn view_confirmed_late(lost: Option<(u64, f64)>) -> (Hippo3d, u64, usize, f64) {
     let mut params = Params::default();
     params.experience_map.view_confirmations = 3;
     let mut slam = Hippo3d::new(params).unwrap();
-    let t_of = |k: u64| 1_000_000 + k * 100_000;
     let (mut made, mut published_x) = (None, 0.0);
     for k in 0..10u64 {
         if (5..8).contains(&k) {
             slam.add_view(ViewInput::unmeasured(t_of(k), 42, 1.0)).unwrap();
         }
-        let out = slam
-            .step(&OdometryInput {
-                t_us: t_of(k),
-                motion: BodyMotion::Delta(Vector3::new(if k == 0 { 0.0 } else { 0.1 }, 0.0, 0.0)),
-                ned_from_body: UnitQuaternion::identity(),
-                depth_m: Some(3.0),
-                bridged_s: 0.0,
-                lost_s: 0.0,
-                camera_s: 0.0,
-            })
-            .unwrap();
+        let lost_s = lost.filter(|&(at, _)| at == k).map_or(0.0, |(_, s)| s);
+        let out = slam.step(&ahead(t_of(k), if k == 0 { 0.0 } else { 0.1 }, lost_s)).unwrap();
         for e in &out.events {
             if let MapEvent::NewExperience { id, view: Some(_) } = e {
                 made = Some((k, *id));
@@ -232,6 +239,15 @@ fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen
         published_x = out.map_from_body.translation.vector.x;
     }
     let (k, id) = made.expect("the view's experience");
+    (slam, k, id, published_x)
+}
+
+/// A view that the map takes only after several observations (`view_confirmations`) is learned at its first one:
+/// its experience is made where and when the view was first seen, so that a later visit's placement compares with
+/// the place the template shows, not with where the confirmations came in.
+#[test]
+fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen() {
+    let (slam, k, id, published_x) = view_confirmed_late(None);
     assert_eq!(k, 7, "made when the third observation confirmed the view");
     let e = &slam.experience_map().unwrap().experiences()[id];
     let x = e.map_from_experience.translation.vector.x;
@@ -245,35 +261,9 @@ fn the_experience_of_a_view_confirmed_late_is_made_where_the_view_was_first_seen
 /// was first seen to the body now, so its experience is made where the confirmation came in.
 #[test]
 fn a_view_learned_before_lost_motion_has_its_experience_made_at_its_confirmation() {
-    let mut params = Params::default();
-    params.experience_map.view_confirmations = 3;
-    let mut slam = Hippo3d::new(params).unwrap();
-    let t_of = |k: u64| 1_000_000 + k * 100_000;
-    let mut made = None;
-    for k in 0..10u64 {
-        if (5..8).contains(&k) {
-            slam.add_view(ViewInput::unmeasured(t_of(k), 42, 1.0)).unwrap();
-        }
-        let out = slam
-            .step(&OdometryInput {
-                t_us: t_of(k),
-                motion: BodyMotion::Delta(Vector3::new(if k == 0 { 0.0 } else { 0.1 }, 0.0, 0.0)),
-                ned_from_body: UnitQuaternion::identity(),
-                depth_m: Some(3.0),
-                bridged_s: 0.0,
-                // Half of the interval before the second observation was lost.
-                lost_s: if k == 6 { 0.05 } else { 0.0 },
-                camera_s: 0.0,
-            })
-            .unwrap();
-        for e in &out.events {
-            if let MapEvent::NewExperience { id, view: Some(_) } = e {
-                made = Some(*id);
-            }
-        }
-    }
-    let map = slam.experience_map().unwrap();
-    let e = &map.experiences()[made.expect("the view's experience")];
+    // Half of the interval before the second observation was lost.
+    let (slam, _, id, _) = view_confirmed_late(Some((6, 0.05)));
+    let e = &slam.experience_map().unwrap().experiences()[id];
     assert_eq!(e.t_us, t_of(7), "made at the confirmation, after the loss");
 }
 
@@ -287,18 +277,7 @@ fn the_velocity_noise_grows_the_position_sigma_as_a_random_walk() {
     let mut slam = Hippo3d::new(params.clone()).unwrap();
     let mut sigma = 0.0;
     for k in 0..=1000u64 {
-        let out = slam
-            .step(&OdometryInput {
-                t_us: 1_000_000 + k * 100_000,
-                motion: BodyMotion::Delta(Vector3::new(0.05, 0.0, 0.0)),
-                ned_from_body: UnitQuaternion::identity(),
-                depth_m: Some(3.0),
-                bridged_s: 0.0,
-                lost_s: 0.0,
-                camera_s: 0.0,
-            })
-            .unwrap();
-        sigma = out.position_sigma_m;
+        sigma = slam.step(&ahead(t_of(k), 0.05, 0.0)).unwrap().position_sigma_m;
     }
     let expected = (0.2f64.powi(2) + 0.05f64.powi(2) * 100.0).sqrt();
     assert!((sigma - expected).abs() < 1e-6, "after 100 s: σ {sigma} m, √(0.2² + 0.05² × 100) = {expected} m expected");
