@@ -678,11 +678,12 @@ impl ExperienceMap {
 
     /// How well the map knows where experience `id` is in the map's frame: the one-sigma position uncertainty of its
     /// place relative to the first experience (the map's origin, known to `u.base_m`), metres. A link adds to it
-    /// the σ of its motion as the estimate's σ grows ([`UncertaintyParams`]): `per_metre` of its horizontal length
-    /// plus what odometry did not measure ([`Link::unmeasured_m`]: a lock loss, a recognition's placement), which
-    /// add up along a chain, and the velocity noise's random walk over the time it spans
-    /// (`random_walk_m_per_sqrt_s`), which adds in quadrature to their sum (at most the estimate's σ over the same
-    /// motion, which takes the random walk step by step). The experience is as certain as the least uncertain
+    /// the σ of its motion as the estimate's σ grows ([`UncertaintyParams`]): `per_metre` of its horizontal length,
+    /// which adds up along a chain (a scale error or a heading offset persists from link to link), and in
+    /// quadrature to their sum what is independent from one link to the next: the velocity noise's random walk over
+    /// the time it spans (`random_walk_m_per_sqrt_s`) and what odometry did not measure ([`Link::unmeasured_m`]: one
+    /// lock loss's motion, one recognition's placement). So it is at most the estimate's σ over the same motion,
+    /// which takes the random walk step by step and adds up what it did not measure. The experience is as certain as the least uncertain
     /// chain of links from the origin to it (Dijkstra's search on that σ, links taken both ways). So, on a loop
     /// closed at the origin, the experiences of the loop are the least certain halfway round; one made late in a
     /// first lap becomes certain once a closure joins it to the start. An estimate placed on an experience
@@ -694,11 +695,12 @@ impl ExperienceMap {
     pub fn sigma_from_origin_m(&self, id: usize, u: &UncertaintyParams) -> f64 {
         assert!(id < self.experiences.len(), "experience {id} is not in the map");
         let rw2 = u.random_walk_m_per_sqrt_s * u.random_walk_m_per_sqrt_s;
-        // Per link: the σ that adds up (metres) and the random walk's variance (m²), over the time from its source
-        // experience to when the link was made (the motion it carries).
+        // Per link: the σ that adds up (metres: the error per metre persists from link to link) and the variance
+        // of what is independent from link to link (m²: the random walk over the time from its source experience
+        // to when the link was made, the motion it carries, and what odometry did not measure in it).
         let growth = |l: &Link| {
             let spans_s = l.t_us.abs_diff(self.experiences[l.from].t_us) as f64 * 1e-6;
-            (u.per_metre * l.from_to.translation.vector.xy().norm() + l.unmeasured_m, rw2 * spans_s)
+            (u.per_metre * l.from_to.translation.vector.xy().norm(), rw2 * spans_s + l.unmeasured_m * l.unmeasured_m)
         };
         let sigma_of = |(summed, variance): (f64, f64)| (summed * summed + variance).sqrt();
         let mut best = vec![(f64::INFINITY, 0.0); self.experiences.len()];

@@ -262,7 +262,7 @@ impl Default for ExperienceMapParams {
             closure_image_sigma_yaw_rad: 0.035,
             closure_image_sigma_m: 0.3,
             link_sigma_m: 0.5,
-            made_position_weight: 0.02,
+            made_position_weight: 0.01,
             max_sweeps_per_step: 50,
             full_sweeps_max_links: 400,
             correction_budget_links_per_step: 10_000,
@@ -319,7 +319,7 @@ impl Default for UncertaintyParams {
     fn default() -> Self {
         Self {
             base_m: 0.2,
-            per_metre: 0.01,
+            per_metre: 0.005,
             per_second: 0.0,
             random_walk_m_per_sqrt_s: 0.0045,
             bridged_mps: 0.1,

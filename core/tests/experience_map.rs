@@ -516,8 +516,8 @@ fn an_experience_is_matched_within_per_axis_thresholds_in_metres_and_radians() {
 
 #[test]
 fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_origin() {
-    // A 40 m loop of four 10 m links back to the start: σ grows by 2 % of each link, and a lock loss on the
-    // third adds 0.5 m.
+    // A 40 m loop of four 10 m links back to the start: σ grows by 2 % of each link, which adds up along the
+    // chain, and a lock loss on the third adds 0.5 m, independent of it (in quadrature).
     let mut map = map_at_origin(&params());
     let side = |turn: f64| level_pose(Vector3::new(10.0, 0.0, 0.0), turn);
     let half_pi = std::f64::consts::FRAC_PI_2;
@@ -528,10 +528,10 @@ fn an_experience_is_as_certain_as_its_least_uncertain_chain_of_links_from_the_or
     let sigma = |map: &ExperienceMap, id| map.sigma_from_origin_m(id, &u);
     assert!((sigma(&map, 0) - 0.2).abs() < 1e-12, "the origin is known to the floor");
     assert!((sigma(&map, b) - 0.6).abs() < 1e-9, "two 10 m links: 0.2 + 2 × 0.2");
-    assert!((sigma(&map, c) - 1.3).abs() < 1e-9, "and the lock loss: + 0.2 + 0.5");
+    assert!((sigma(&map, c) - 0.8f64.hypot(0.5)).abs() < 1e-9, "and the lock loss: √((0.6 + 0.2)² + 0.5²)");
     // The loop closed from the last corner to the start, by a recognition known to 0.3 m.
     map.close_loop(c, 0, side(half_pi), 4, 0.3);
-    assert!((sigma(&map, c) - 0.7).abs() < 1e-9, "the last corner is now known through the closure: 0.2 + 0.2 + 0.3");
+    assert!((sigma(&map, c) - 0.5).abs() < 1e-9, "the last corner is now known through the closure: √(0.4² + 0.3²)");
     assert!((sigma(&map, b) - 0.6).abs() < 1e-9, "the corner halfway round is the least certain, either way");
     assert!((sigma(&map, a) - 0.4).abs() < 1e-9);
 }
