@@ -683,13 +683,14 @@ impl ExperienceMap {
     /// quadrature to their sum what is independent from one link to the next: the velocity noise's random walk over
     /// the time it spans (`random_walk_m_per_sqrt_s`) and what odometry did not measure ([`Link::unmeasured_m`]: one
     /// lock loss's motion, one recognition's placement). So it is at most the estimate's σ over the same motion,
-    /// which takes the random walk step by step and adds up what it did not measure. The experience is as certain as the least uncertain
-    /// chain of links from the origin to it (Dijkstra's search on that σ, links taken both ways). So, on a loop
-    /// closed at the origin, the experiences of the loop are the least certain halfway round; one made late in a
-    /// first lap becomes certain once a closure joins it to the start. An estimate placed on an experience
-    /// inherits this σ: the map corrects where its places are, but only as well as its links know them. The search
-    /// is over the whole map at worst (`cargo bench -p hippo3d-core --bench correction -- sigma_from_origin`:
-    /// 0.23 ms at 10⁴ experiences, 5 ms at 10⁵ on a 2-core x86 machine).
+    /// which takes the random walk step by step and adds up what it did not measure. The experience is as certain
+    /// as the least uncertain chain of links from the origin to it (Dijkstra's search on that σ, links taken both
+    /// ways). So, on a loop closed at the origin, the experiences of the loop are the least certain halfway round;
+    /// one made late in a first lap becomes certain once a closure joins it to the start. An estimate placed on an
+    /// experience inherits this σ: the map corrects where its places are, but only as well as its links know them.
+    /// The search is over the whole map at worst
+    /// (`cargo bench -p hippo3d-core --bench correction -- sigma_from_origin`: 0.23 ms at 10⁴ experiences, 5 ms at
+    /// 10⁵ on a 2-core x86 machine).
     /// # Panics
     /// If `id` is not an experience of this map.
     pub fn sigma_from_origin_m(&self, id: usize, u: &UncertaintyParams) -> f64 {

@@ -486,7 +486,11 @@ fn errors_of(map: &ExperienceMap, truth: &[f64], ids: std::ops::Range<usize>) ->
 
 #[test]
 fn a_certain_pass_keeps_its_place_where_a_less_certain_one_disagrees() {
-    let sigma_m = |id: usize| if id <= 10 { 0.2 + 0.02 * id as f64 } else { 0.4 + 0.11 * (id - 10) as f64 };
+    // The σ of each experience when it was made, about as the calibrated σ model grows it (per_metre 0.005).
+    let sigma_m = |id: usize| {
+        let uncalibrated = if id <= 10 { 0.2 + 0.02 * id as f64 } else { 0.4 + 0.11 * (id - 10) as f64 };
+        uncalibrated * std::f64::consts::FRAC_1_SQRT_2
+    };
     let held = ExperienceMapParams::default().made_position_weight;
     assert!(held > 0.0, "the default holds experiences where they were made");
     for (params, how) in [(bounded(97), "bounded solve"), (ExperienceMapParams::default(), "sweeps")] {
@@ -499,9 +503,9 @@ fn a_certain_pass_keeps_its_place_where_a_less_certain_one_disagrees() {
         };
         let (out_free, recognised_free, rms_free) = errors(0.0);
         let (out_default, _, rms_default) = errors(held);
-        let (out_held, recognised_held, rms_held) = errors(0.1);
+        let (out_held, recognised_held, rms_held) = errors(0.05);
         eprintln!(
-            "DIAG {how}: largest error out {out_free:.3} -> {out_default:.3} (default) / {out_held:.3} m (0.1), at \
+            "DIAG {how}: largest error out {out_free:.3} -> {out_default:.3} (default) / {out_held:.3} m (0.05), at \
              the recognised place {recognised_free:.3} -> {recognised_held:.3} m, RMS {rms_free:.3} -> \
              {rms_default:.3} / {rms_held:.3} m"
         );
@@ -510,15 +514,15 @@ fn a_certain_pass_keeps_its_place_where_a_less_certain_one_disagrees() {
         // The default hold (small: the dead reckoning is in the links too) keeps the certain way out nearer.
         assert!(out_default < 0.6 * out_free, "{how}: by default the way out moved {out_default:.3} m");
         assert!(rms_default < 0.6 * rms_free, "{how}: {rms_default:.3} m RMS by default, {rms_free:.3} m unheld");
-        // Held at 0.1, it hardly moves.
+        // Held at 0.05 (five times the default), it hardly moves.
         assert!(out_held < 0.25 * out_free, "{how}: the certain way out moved {out_held:.3} m (unheld {out_free:.3})");
         // The way back takes the disagreement; each experience is also held at its own dead reckoning, weakly, so
         // the recognised place keeps a little of the 0.9 m.
         assert!(recognised_held < 0.25, "{how}: the recognised place is {recognised_held:.3} m off");
         assert!(rms_held < 0.8 * rms_free, "{how}: {rms_held:.3} m RMS held, {rms_free:.3} m unheld");
-        // Held as firmly as the σ says, the dead reckoning is counted twice (in the links and in the holds): the
-        // way back stays near its own, and the map is no better than unheld.
-        let (_, recognised_firm, rms_firm) = errors(1.0);
+        // Held fifty times as firmly as the default (about the σ at its word), the dead reckoning is counted twice
+        // (in the links and in the holds): the way back stays near its own, and the map is no better than unheld.
+        let (_, recognised_firm, rms_firm) = errors(0.5);
         assert!(recognised_firm > recognised_held && rms_firm > rms_held, "{how}: held firmly");
     }
 }
