@@ -287,10 +287,14 @@ fn the_velocity_noise_grows_the_position_sigma_as_a_random_walk() {
 /// σ after it is not the fused σ relative to the map alone but includes the place's σ from the map's origin.
 #[test]
 fn after_a_loop_closure_the_published_sigma_includes_how_well_the_map_knows_the_place() {
-    let u = Params::default().uncertainty;
+    // A σ growing by 1 % of the path (twice the default), so that these short runs have places the map knows
+    // clearly less well than its origin.
+    let mut params = Params::default();
+    params.uncertainty.per_metre = 0.01;
+    let u = params.uncertainty.clone();
     let mut checked = 0;
     for seed in 1..=4 {
-        let mut slam = Hippo3d::new(Params::default()).unwrap();
+        let mut slam = Hippo3d::new(params.clone()).unwrap();
         for (odometry, view) in inputs(seed) {
             if let Some(v) = view {
                 slam.add_view(v).unwrap();
