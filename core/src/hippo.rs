@@ -53,6 +53,14 @@ pub struct OdometryInput {
     pub camera_s: f64,
 }
 
+impl OdometryInput {
+    /// Seconds of an interval of `dt_s` seconds ending at this sample whose motion the DVL measured (not bridged,
+    /// lost or measured by the camera).
+    fn measured_s(&self, dt_s: f64) -> f64 {
+        (dt_s - self.bridged_s - self.lost_s - self.camera_s).max(0.0)
+    }
+}
+
 /// One view observation: which template the camera saw, and how well it matched.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ViewInput {
@@ -658,12 +666,8 @@ impl Hippo3d {
         let max_wait_us = (self.params.view_cells.max_pending_view_age_s * 1e6) as u64;
         // A view seen before motion was lost (a DVL gap too long to bridge: the gap's time comes before the
         // sample's last, measured, interval) was seen at a place that odometry cannot relate to the body now.
-        let placeable_from_us = if input.lost_s > 0.0 {
-            let measured_s = (dt_s - input.lost_s - input.bridged_s - input.camera_s).max(0.0);
-            input.t_us.saturating_sub((measured_s * 1e6) as u64)
-        } else {
-            0
-        };
+        let placeable_from_us =
+            if input.lost_s > 0.0 { input.t_us.saturating_sub((input.measured_s(dt_s) * 1e6) as u64) } else { 0 };
         let waiting = self.pending_views.len();
         self.pending_views.retain(|v| input.t_us.saturating_sub(v.t_us) <= max_wait_us && v.t_us >= placeable_from_us);
         let dropped_views = std::mem::take(&mut self.dropped_views) + waiting - self.pending_views.len();
@@ -911,9 +915,8 @@ impl Hippo3d {
     /// lost, `camera_mps` per second the camera measured), metres.
     fn grown_sigma(&self, growth_m: f64, horizontal_m: f64, dt_s: f64, input: &OdometryInput) -> f64 {
         let u = &self.params.uncertainty;
-        let measured_s = (dt_s - input.bridged_s - input.lost_s - input.camera_s).max(0.0);
         let sigma = u.base_m + growth_m;
-        let noisy = (sigma * sigma + u.random_walk_m_per_sqrt_s.powi(2) * measured_s).sqrt() - u.base_m;
+        let noisy = (sigma * sigma + u.random_walk_m_per_sqrt_s.powi(2) * input.measured_s(dt_s)).sqrt() - u.base_m;
         noisy + u.per_metre * horizontal_m + u.per_second * dt_s + self.unmeasured_growth(input)
     }
 
