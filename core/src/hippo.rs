@@ -681,7 +681,17 @@ impl Hippo3d {
         let mut ended_visit = None;
         for view in std::mem::take(&mut self.pending_views) {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
-            let activation = self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells);
+            // A view injects once the map would take it (`view_confirmations` consecutive observations), as its
+            // experience and its loop closure wait for that: a wrong match of a place learned elsewhere, as a front
+            // end makes one frame in a few, would otherwise drag the packet there before the next right view, and
+            // the pose cells would choose experiences from where it was dragged.
+            let streak = match (self.view_streak, self.view_cells.cell_of(view.template)) {
+                (Some((cell, n)), Some(this)) if cell == this => n + 1,
+                _ => 1,
+            };
+            let confirmed = streak >= self.params.experience_map.view_confirmations;
+            let activation =
+                self.view_cells.observe(view.template, view.score, view.t_us, &mut self.pose_cells, confirmed);
             let outlasts = self.params.experience_map.visit_outlasts_views > 0;
             let measured = (view.heading_change_rad, view.offset_from_template_m);
             ended_visit =
@@ -693,12 +703,8 @@ impl Hippo3d {
             } else {
                 recognised.push((activation.cell, recognised_at(&odom_now, &view)));
             }
-            let streak = match self.view_streak {
-                Some((cell, n)) if cell == activation.cell => n + 1,
-                _ => 1,
-            };
             self.view_streak = Some((activation.cell, streak));
-            if streak >= self.params.experience_map.view_confirmations {
+            if confirmed {
                 self.active_view = Some(activation.cell);
             }
             views.push(activation);

@@ -170,7 +170,8 @@ pub struct ExperienceMapParams {
     /// … and in yaw, radians.
     pub match_yaw_rad: f64,
     /// A view cell must be active on this many consecutive view observations before the map takes it as the
-    /// current view (a single wrong match then neither makes an experience nor closes a loop); ≥ 1. One suits a
+    /// current view and it injects into the pose cells (a single wrong match then neither makes an experience, nor
+    /// closes a loop, nor pulls the packet to the place it stands for); ≥ 1. One suits a
     /// verified camera front end (precision near 1, views a metre apart); the template-id benchmark, with random
     /// wrong templates several times a second, uses 3.
     pub view_confirmations: usize,

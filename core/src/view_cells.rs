@@ -181,13 +181,16 @@ impl ViewCells {
     }
 
     /// Activates the cell of `template` at data time `t_us` (creating it on first sight, linked to the current
-    /// activity), learns, and injects into the pose cells. `score` in [0, 1] is the match strength.
+    /// activity), learns, and injects into the pose cells. `score` in [0, 1] is the match strength. A view that is
+    /// not `confirmed` (seen on fewer consecutive observations than the map waits for) is activated and learns,
+    /// but does not inject: a single wrong match does not pull the packet to the place it stands for.
     pub fn observe(
         &mut self,
         template: TemplateId,
         score: f64,
         t_us: u64,
         pose_cells: &mut PoseCells,
+        confirmed: bool,
     ) -> ViewActivation {
         let p = &self.params;
         let score = if score.is_finite() { score.clamp(0.0, 1.0) } else { 0.0 };
@@ -239,7 +242,7 @@ impl ViewCells {
         let schedule = (1.0 - familiarity).max(0.0);
         cell.familiarity = (familiarity + p.active_decay).min(p.max_familiarity);
         cell.familiarity_at_us = cell.familiarity_at_us.max(t_us);
-        let injection_scale = if recent || score < p.min_score { 0.0 } else { schedule * score };
+        let injection_scale = if recent || !confirmed || score < p.min_score { 0.0 } else { schedule * score };
         if injection_scale > 0.0 {
             pose_cells.inject(&cell.links, injection_scale as f32);
         }

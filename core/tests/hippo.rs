@@ -267,6 +267,43 @@ fn a_view_learned_before_lost_motion_has_its_experience_made_at_its_confirmation
     assert_eq!(e.t_us, t_of(7), "made at the confirmation, after the loss");
 }
 
+/// A view injects into the pose cells only once the map would take it (`view_confirmations` observations in a
+/// row): a single wrong match of a place learned elsewhere does not pull the packet there.
+#[test]
+fn a_view_injects_only_once_confirmed() {
+    let mut params = Params::default();
+    params.experience_map.view_confirmations = 3;
+    params.view_cells.recent_templates_skip = 0;
+    let mut slam = Hippo3d::new(params).unwrap();
+    // Twenty steps north, each with a new template; then template 3 (learned 1.8 m back) once, between two new
+    // ones, and three times in a row.
+    let shown: Vec<u64> = (0..20).chain([100, 3, 101]).chain([3, 3, 3]).collect();
+    slam.step(&ahead(t_of(0), 0.0, 0.0)).unwrap();
+    let mut injected = Vec::new();
+    for (k, &template) in shown.iter().enumerate() {
+        let t_us = t_of(k as u64 + 1);
+        slam.add_view(ViewInput::unmeasured(t_us, template, 1.0)).unwrap();
+        let out = slam.step(&ahead(t_us, 0.1, 0.0)).unwrap();
+        let [view] = out.views.as_slice() else { panic!("one view a step") };
+        injected.push(view.injection_scale > 0.0);
+    }
+    assert!(injected[..21].iter().all(|&i| !i), "new templates inject nothing");
+    assert!(!injected[21], "a known template seen once (a wrong match) does not inject");
+    assert_eq!(&injected[23..], &[false, false, true], "it injects at its third observation in a row");
+    // With one confirmation (the camera front end's default) the single observation injects.
+    let mut params = Params::default();
+    params.view_cells.recent_templates_skip = 0;
+    let mut slam = Hippo3d::new(params).unwrap();
+    slam.step(&ahead(t_of(0), 0.0, 0.0)).unwrap();
+    let mut last = None;
+    for (k, &template) in shown[..22].iter().enumerate() {
+        let t_us = t_of(k as u64 + 1);
+        slam.add_view(ViewInput::unmeasured(t_us, template, 1.0)).unwrap();
+        last = Some(slam.step(&ahead(t_us, 0.1, 0.0)).unwrap());
+    }
+    assert!(last.unwrap().views[0].injection_scale > 0.0);
+}
+
 /// White noise on the velocity averages out: alone, it grows the position σ as a random walk, σ² by its square
 /// per second, not with the path.
 #[test]
