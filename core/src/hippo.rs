@@ -13,7 +13,9 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::experience_map::{level_pose, yaw_of, ClosureGate, ExperienceMap, MapChange, MapError, VisitGeometry};
+use super::experience_map::{
+    level_pose, yaw_of, ClosureGate, Experience, ExperienceMap, MapChange, MapError, VisitGeometry,
+};
 use super::params::{Params, ParamsError};
 use super::pose_cells::{wrapped_delta, CellCoord, PoseCellMotion, PoseCells};
 use super::view_cells::{TemplateId, ViewActivation, ViewCells, ViewCellsError};
@@ -404,14 +406,19 @@ fn learned_place(at: &Isometry3<f64>, measured: (Option<f64>, Option<[f64; 2]>))
 }
 
 /// Where, in odometry, the template of `view` seen at odometry pose `odom_now` was learned, as its registration
-/// measured it (at the depth now), or else the odometry position now, metres.
-fn recognised_at(odom_now: &Isometry3<f64>, view: &ViewInput) -> Vector3<f64> {
-    let now = odom_now.translation.vector;
+/// measured it (at the depth now), metres; `None` when the registration did not measure it.
+fn measured_learned_at(odom_now: &Isometry3<f64>, view: &ViewInput) -> Option<Vector3<f64>> {
     let measured = (view.heading_change_rad, view.offset_from_template_m);
     match learned_place(odom_now, measured) {
-        Some((_, Some([north, east]))) => Vector3::new(north, east, now.z),
-        _ => now,
+        Some((_, Some([north, east]))) => Some(Vector3::new(north, east, odom_now.translation.vector.z)),
+        _ => None,
     }
+}
+
+/// Where, in odometry, the template of `view` seen at odometry pose `odom_now` was learned, as its registration
+/// measured it (at the depth now), or else the odometry position now, metres.
+fn recognised_at(odom_now: &Isometry3<f64>, view: &ViewInput) -> Vector3<f64> {
+    measured_learned_at(odom_now, view).unwrap_or(odom_now.translation.vector)
 }
 
 /// The absolute change of heading from pose `a` to pose `b`, radians.
@@ -423,11 +430,24 @@ fn yes() -> bool {
     true
 }
 
-/// The search for the vehicle on a loaded map ([`crate::params::RelocalisationParams`]).
+/// The search for the vehicle on a loaded map, or for where to re-anchor it during a dive
+/// ([`crate::params::RelocalisationParams`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 struct Relocalisation {
     /// Recognised views of mapped places, oldest first, within `fix_window_m` of path.
     recognitions: Vec<Recognition>,
+    /// During a dive: the re-anchoring search they were gathered for.
+    #[serde(default)]
+    reanchoring: Option<Reanchoring>,
+}
+
+/// Why the estimate may need re-anchoring during a dive ([`Hippo3d::reanchor`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+enum Reanchoring {
+    /// Motion odometry did not measure (a DVL gap, bridged or lost) grew σ by `reanchor_sigma_m`.
+    AfterLoss,
+    /// Recognitions of places mapped long ago may show the estimate farther from them than the map matches.
+    Displaced,
 }
 
 /// One recognised view of a mapped place, with the offsets (map position − odometry position, NED metres) it
@@ -444,21 +464,22 @@ struct Recognition {
 }
 
 impl Recognition {
-    /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view made before
-    /// `made_before_us` (after a DVL gap, the experiences made since it began were placed from the displaced
-    /// estimate: they would only confirm it). `at`: where, in odometry, the view's template was learned, as the
-    /// registration on the seabed measured it, or else the odometry position now.
+    /// A view of `view_cell` seen now, if it is a mapped place: one offset per experience of the view that
+    /// `independent` accepts (one placed from the estimate as it is now would only confirm it: after a DVL gap,
+    /// those made since it began; while the estimate drifts, those of the current pass). `at`: where, in odometry,
+    /// the view's template was learned, as the registration on the seabed measured it, or else the odometry
+    /// position now.
     fn of(
         map: &ExperienceMap,
         view_cell: usize,
         at: Vector3<f64>,
         state: &OdometryState,
-        made_before_us: u64,
+        independent: impl Fn(&Experience) -> bool,
     ) -> Option<Self> {
         let offsets: Vec<(usize, Vector3<f64>)> = map
             .experiences_of_view(view_cell)
             .iter()
-            .filter(|&&id| map.experiences()[id].t_us < made_before_us)
+            .filter(|&&id| independent(&map.experiences()[id]))
             .map(|&id| (id, map.experiences()[id].map_from_experience.translation.vector - at))
             .collect();
         (!offsets.is_empty()).then_some(Self { view_cell, path_m: state.path_m, at, offsets })
@@ -701,7 +722,8 @@ impl Hippo3d {
                 self.learning = Some((activation.cell, odom_now, input.t_us));
                 events.push(MapEvent::NewViewCell { cell: activation.cell, template: view.template });
             } else {
-                recognised.push((activation.cell, recognised_at(&odom_now, &view)));
+                let measured = measured_learned_at(&odom_now, &view);
+                recognised.push((activation.cell, measured.unwrap_or(odom_now.translation.vector), measured.is_some()));
             }
             self.view_streak = Some((activation.cell, streak));
             if confirmed {
@@ -777,10 +799,22 @@ impl Hippo3d {
         // change is one.)
         self.apply_map_change(change, &mut state, made_odom, published_before, input.t_us, false, &mut events);
         let reanchor_m = self.params.relocalisation.reanchor_sigma_m;
-        if reanchor_m <= 0.0 || state.unverified_m < reanchor_m {
+        let search = if reanchor_m > 0.0 && state.unverified_m >= reanchor_m {
+            Some(Reanchoring::AfterLoss)
+        } else if self.params.relocalisation.reanchor_when_displaced {
+            Some(Reanchoring::Displaced)
+        } else {
+            None
+        };
+        if search != self.reanchor.reanchoring {
+            // Offsets gathered for one search do not hold for the other (a loss moves odometry from the map).
             self.reanchor.recognitions.clear();
-        } else if !moved {
-            self.reanchor_after_loss(&mut state, input, &recognised, gate, &mut events);
+            self.reanchor.reanchoring = search;
+        }
+        match search {
+            None => self.reanchor.recognitions.clear(),
+            Some(search) if !moved => self.reanchor(&mut state, input, &recognised, gate, search, &mut events),
+            Some(_) => {}
         }
         let map = self.map.as_mut().expect("the map exists once odometry has started");
         map.correct();
@@ -855,43 +889,78 @@ impl Hippo3d {
         }
     }
 
-    /// After motion odometry did not measure (at least `reanchor_sigma_m` of σ from bridged or lost motion): gathers the recognitions of mapped places as the start of a dive does
-    /// ([`Hippo3d::seek_fix`], offsets from the odometry frame, which the loss does not disturb), and when enough
-    /// agree on a place that the loop-closure gate allows, re-anchors the estimate there: the pose cells reset at
-    /// the place, and the map closes the loop from the current experience. A fix within the spread of its
-    /// recognitions (at least `uncertainty.base_m`) of the estimate confirms it; either way the search ends until
-    /// odometry is lost again.
-    fn reanchor_after_loss(
+    /// Re-anchors the estimate on the recognitions of mapped places, once enough of them agree on a place that the
+    /// loop-closure gate allows ([`Hippo3d::seek_fix`]'s offsets, from the odometry frame): the pose cells reset at
+    /// the place, and the map closes the loop from the current experience, without waiting for the view injections
+    /// to drag the packet there. Two searches ([`Reanchoring`]):
+    /// - after motion odometry did not measure (at least `reanchor_sigma_m` of σ from bridged or lost motion), the
+    ///   recognitions of places mapped before the gap began; a fix within the spread of its recognitions (at least
+    ///   `uncertainty.base_m`) of the estimate confirms it; either way the search ends until odometry is lost again;
+    /// - otherwise (`reanchor_when_displaced`), the recognitions whose registration measured where their template
+    ///   was learned (a template alone places the vehicle only within the place it stands for, up to about
+    ///   `closure_view_sigma_m` away, which the visits' fusion weighs) of places mapped at least `fix_window_m` of
+    ///   path ago (not this pass's, which drift with it) that the map cannot take: every experience of the view farther
+    ///   than `experience_map.match_distance_m` from where the estimate puts it, as when the odometry drifted (a
+    ///   heading or scale error) or lost motion it did not know it lost. One the map can take (the estimate is not
+    ///   displaced: its visits close the loop) ends the search; a fix nearer than the match distance is left to the
+    ///   visits.
+    fn reanchor(
         &mut self,
         state: &mut OdometryState,
         input: &OdometryInput,
-        recognised: &[(usize, Vector3<f64>)],
+        recognised: &[(usize, Vector3<f64>, bool)],
         gate: ClosureGate,
+        search: Reanchoring,
         events: &mut Vec<MapEvent>,
     ) {
         let r = self.params.relocalisation.clone();
+        let match_m = self.params.experience_map.match_distance_m;
         let map = self.map.as_mut().expect("the map exists once odometry has started");
+        let yaw_now = yaw_of(&input.ned_from_body);
+        let odom_now = level_pose(state.position, yaw_now);
+        let current_from_body = state.odom_at_experience.inverse() * odom_now;
+        let before = map.current_experience().map_from_experience * current_from_body;
+        // Map position − odometry position of the estimate now, NED metres.
+        let estimate_offset = before.translation.vector - state.position;
+        let horizontal = |v: Vector3<f64>| v.x.hypot(v.y);
         let mut added = false;
-        for &(cell, at) in recognised {
-            if let Some(recognition) = Recognition::of(map, cell, at, state, state.unverified_since_us) {
-                self.reanchor.recognitions.push(recognition);
-                added = true;
+        for &(cell, at, measured) in recognised {
+            if search == Reanchoring::Displaced && !measured {
+                // A template alone places the vehicle only within its place, as far as the visits' fusion knows.
+                continue;
             }
+            let recognition = match search {
+                Reanchoring::AfterLoss => Recognition::of(map, cell, at, state, |e| e.t_us < state.unverified_since_us),
+                Reanchoring::Displaced => {
+                    Recognition::of(map, cell, at, state, |e| e.path_m + r.fix_window_m <= state.path_m)
+                }
+            };
+            let Some(recognition) = recognition else { continue };
+            if search == Reanchoring::Displaced
+                && recognition.offsets.iter().any(|(_, o)| horizontal(o - estimate_offset) <= match_m)
+            {
+                self.reanchor.recognitions.clear();
+                added = false;
+                continue;
+            }
+            self.reanchor.recognitions.push(recognition);
+            added = true;
         }
         self.reanchor.recognitions.retain(|x| state.path_m - x.path_m <= r.fix_window_m);
         let Some(mut fix) = added.then(|| best_fix(map, &self.reanchor.recognitions, &r)).flatten() else { return };
         if let (Some(datum), Some(depth)) = (self.depth_datum_m, input.depth_m) {
             fix.offset.z = depth - datum - state.position.z;
         }
-        let yaw_now = yaw_of(&input.ned_from_body);
-        let odom_now = level_pose(state.position, yaw_now);
-        let current_from_body = state.odom_at_experience.inverse() * odom_now;
-        let before = map.current_experience().map_from_experience * current_from_body;
         let found = level_pose(state.position + fix.offset, yaw_of(&before.rotation));
         let jump_m = (found.translation.vector - before.translation.vector).norm();
         let allowed = map.closure_reach_m(&gate);
         let from = map.current();
         if gate.sigmas > 0.0 && jump_m > allowed {
+            return;
+        }
+        if search == Reanchoring::Displaced
+            && horizontal(found.translation.vector - before.translation.vector) <= match_m
+        {
             return;
         }
         self.reanchor.recognitions.clear();
@@ -1066,7 +1135,7 @@ impl Hippo3d {
             self.last_view_us = Some(self.last_view_us.map_or(view.t_us, |t| t.max(view.t_us)));
             let Some(cell) = self.view_cells.cell_of(view.template) else { continue };
             let at = recognised_at(&level_pose(state.position, yaw_of(&input.ned_from_body)), view);
-            if let Some(recognition) = Recognition::of(map, cell, at, &state, u64::MAX) {
+            if let Some(recognition) = Recognition::of(map, cell, at, &state, |_| true) {
                 search.recognitions.push(recognition);
                 added = true;
             }

@@ -373,6 +373,12 @@ pub struct RelocalisationParams {
     /// loop-closure gate allows re-anchors the estimate there (the pose cells reset at the place, the map closes the
     /// loop); 0: never, metres.
     pub reanchor_sigma_m: f64,
+    /// Also re-anchor, without a DVL gap, when registered recognitions (their offset from where the template was
+    /// learned measured) of places mapped at least `fix_window_m` of path ago all put the estimate farther from
+    /// them than `experience_map.match_distance_m` (where the map's visits no longer close the loop: a heading or
+    /// DVL scale error drifted it, or motion was lost unnoticed) and agree on where it is; the loop-closure gate
+    /// bounds the jump.
+    pub reanchor_when_displaced: bool,
 }
 
 impl Default for RelocalisationParams {
@@ -384,6 +390,7 @@ impl Default for RelocalisationParams {
             fix_tolerance_per_metre: 0.05,
             fix_window_m: 30.0,
             reanchor_sigma_m: 0.5,
+            reanchor_when_displaced: true,
         }
     }
 }

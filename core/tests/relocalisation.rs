@@ -31,9 +31,9 @@ fn dive(
     dive_measured(seed, start_rad, laps, t0_us, stuck_template, mapped_before, false)
 }
 
-/// [`dive`], and with `measured` each recognised view on a mapped site carries what a registration on the seabed
-/// measures: the turn from where its template was learned (where dive 1 first reached the place) and the offset
-/// from it, exactly.
+/// [`dive`], and with `measured` each recognised view of a mapped place carries what a registration on the seabed
+/// measures: the turn from where its template was learned (where the vehicle first reached the place) and the
+/// offset from it, exactly.
 fn dive_measured(
     seed: u64,
     start_rad: f64,
@@ -68,7 +68,7 @@ fn dive_measured(
                 let place = if first_time { spacings.floor() } else { spacings.round() } as u64 % places;
                 let template = stuck_template.unwrap_or(if rng.gen_bool(0.05) { 500_000 + i as u64 } else { place });
                 let (mut heading_change_rad, mut offset_from_template_m) = (None, None);
-                if measured && mapped_before && template == place {
+                if measured && !first_time && template == place {
                     let learned = place as f64 / places as f64 * std::f64::consts::TAU;
                     let at = Vector3::new(radius * learned.sin(), radius * (1.0 - learned.cos()), 0.0);
                     let d = truth - at;
@@ -213,4 +213,76 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
         just_after < just_after_without - 1.0,
         "re-anchoring helps: {just_after:.2} m against {just_after_without:.2} m just after the loss"
     );
+}
+
+/// A jump odometry does not know about (a DVL glitch: one second of deltas reports 3 m of sideways motion that did
+/// not happen, not flagged as lost, so σ does not grow and no lock-loss search starts): the estimate is 3 m off,
+/// farther from the mapped places than the map's visits match. Registered recognitions of places mapped a lap ago
+/// that agree on where the vehicle is re-anchor it there within a few metres of travel; without that search it
+/// stays off until the view injections drag the pose-cell packet back.
+#[test]
+fn recognitions_of_places_mapped_long_ago_re_anchor_a_displaced_estimate() {
+    let run_with = |when_displaced: bool| {
+        let mut params = Params::default();
+        params.relocalisation.reanchor_when_displaced = when_displaced;
+        let mut slam = Hippo3d::new(params).unwrap();
+        let mut samples = dive_measured(8, 0.0, 2.0, 1_000_000_000, None, false, true);
+        let lap_steps = samples.len() / 2;
+        let glitch = lap_steps + lap_steps / 4..lap_steps + lap_steps / 4 + 10;
+        for s in &mut samples[glitch.clone()] {
+            s.odometry.motion = BodyMotion::Velocity(Vector3::new(0.4, 3.0, 0.0));
+        }
+        let outputs = run(&mut slam, &samples);
+        let error = |i: usize| (outputs[i].map_from_body.translation.vector - samples[i].truth).norm();
+        // Just after the glitch, and 5 m of travel later.
+        (error(glitch.end), error(glitch.end + 125))
+    };
+    let (just_after, later) = run_with(true);
+    let (just_after_without, later_without) = run_with(false);
+    eprintln!(
+        "after the glitch {just_after:.2} m; 5 m later {later:.2} m (without the search {just_after_without:.2} m, \
+         {later_without:.2} m)"
+    );
+    assert!(just_after_without > 2.5, "the glitch puts the estimate {just_after_without:.2} m off");
+    assert!(later < 1.0, "5 m of travel later the estimate is still {later:.2} m off");
+    assert!(later_without > 2.0, "without the search it stays off: {later_without:.2} m");
+}
+
+/// Where the estimate is right, the search for a displaced estimate does nothing, even when one view in twenty
+/// names another mapped place, registered as if the vehicle were there (a front end's wrong matches are stored
+/// places): their offsets do not agree, and the right recognitions, which the map can take, end each search.
+#[test]
+fn wrong_matches_of_mapped_places_do_not_re_anchor_a_good_estimate() {
+    let run_with = |when_displaced: bool| {
+        let mut params = Params::default();
+        params.relocalisation.reanchor_when_displaced = when_displaced;
+        let mut slam = Hippo3d::new(params).unwrap();
+        let mut samples = dive_measured(9, 0.0, 3.0, 1_000_000_000, None, false, true);
+        let lap_steps = samples.len() / 3;
+        let mut rng = ChaCha8Rng::seed_from_u64(90);
+        for s in &mut samples[lap_steps..] {
+            if let Some(view) = s.view.as_mut().filter(|v| v.template < 25) {
+                if rng.gen_bool(0.05) {
+                    // Registered as if the vehicle were where that place's template was learned.
+                    view.template = (view.template + rng.gen_range(3..22)) % 25;
+                    view.heading_change_rad = Some(0.0);
+                    view.offset_from_template_m = Some([0.0, 0.0]);
+                }
+            }
+        }
+        let outputs = run(&mut slam, &samples);
+        let jumps = outputs
+            .iter()
+            .flat_map(|o| &o.events)
+            .filter(|e| matches!(e, MapEvent::LoopClosure { jump_m, .. } if *jump_m > 1.5))
+            .count();
+        let errors: Vec<f64> =
+            outputs.iter().zip(&samples).map(|(o, s)| (o.map_from_body.translation.vector - s.truth).norm()).collect();
+        (outputs, jumps, errors.iter().cloned().fold(0.0, f64::max))
+    };
+    let (outputs, jumps, worst) = run_with(true);
+    let (outputs_without, _, worst_without) = run_with(false);
+    eprintln!("worst error {worst:.2} m (without the search {worst_without:.2} m), {jumps} jumps over 1.5 m");
+    assert_eq!(jumps, 0);
+    assert_eq!(outputs, outputs_without, "the search changed nothing");
 }

@@ -29,8 +29,9 @@ pub const MAGIC: &[u8; 12] = b"HIPPO3D-MAP\n";
 /// is linked; 7: experiences hold where they were made, and the correction's state and the parameters how firmly
 /// it holds them there; 8: templates hold their points of the scene; 9: the state holds how well the map knows the
 /// place the estimate was last placed on; 10: the σ model holds the velocity noise's random walk, and the state the
-/// view cell being learned).
-pub const FORMAT_VERSION: u32 = 10;
+/// view cell being learned; 11: the parameters say whether a displaced estimate is re-anchored, and the state
+/// which re-anchoring search its recognitions were gathered for).
+pub const FORMAT_VERSION: u32 = 11;
 const HEADER_BYTES: usize = 12 + 4 + 8 + 4;
 /// zstd level: maps are written once a dive, read once a dive.
 const ZSTD_LEVEL: i32 = 19;
