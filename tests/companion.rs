@@ -226,6 +226,51 @@ fn estimates_flow_at_the_rate_propagated_smoothly_and_stop_when_stale() {
     );
 }
 
+/// A lock loss over a seabed the camera can register: the estimates flow on past the bridge limit, moved by what
+/// the camera measured of the gap (here the vehicle stops while the held velocity says 0.5 m/s), σ growing at the
+/// camera's rate, and stop `max_propagation_s` after the camera's last measure.
+#[test]
+fn estimates_flow_through_a_gap_the_camera_measures() {
+    let mut c = companion(CompanionOptions::default());
+    drive(&mut c, 0.0, 10.0, true);
+    // The DVL goes silent at 10 s; the camera registers an image pair every 0.5 s until 22 s: no motion.
+    let mut sent = Vec::new();
+    for k in 1000..2800u64 {
+        let t_us = 1_000_000_000 + k * 10_000;
+        c.tick(t_us);
+        if k % 100 == 0 {
+            c.on_mavlink(t_us, &AUTOPILOT, &heartbeat(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA));
+        }
+        if k % 2 == 0 {
+            c.on_mavlink(t_us, &AUTOPILOT, &attitude((k * 10) as u32, 0.0));
+        }
+        if k % 50 == 0 && k <= 2200 {
+            c.on_camera_motion(t_us - 500_000, t_us, 0.0, [0.0, 0.0]);
+        }
+        sent.extend(c.drain().messages.into_iter().map(|m| (t_us, m)));
+    }
+    let est: Vec<(u64, VISION_POSITION_ESTIMATE_DATA)> = sent
+        .iter()
+        .filter_map(|(t, (_, m))| match m {
+            MavMessage::VISION_POSITION_ESTIMATE(v) => Some((*t, v.clone())),
+            _ => None,
+        })
+        .collect();
+    let last_t_s = (est.last().unwrap().0 - 1_000_000_000) as f64 / 1e6;
+    assert!(
+        (26.5..=27.1).contains(&last_t_s),
+        "the last estimate at {last_t_s} s: 5 s after the camera's last measure"
+    );
+    assert!(est.len() > 20 * 16, "{} estimates through the gap", est.len());
+    let at = |t_s: f64| est.iter().find(|(t, _)| (*t as f64 - 1e9) / 1e6 >= t_s).map(|(_, v)| v.clone()).unwrap();
+    // Held velocity for the first second of the gap, then the camera's: the vehicle stopped.
+    let (x11, x21) = (at(11.5).x, at(21.0).x);
+    assert!((x21 - x11).abs() < 0.3, "the camera says it stopped: x {x11} → {x21}");
+    let sigma = |v: &VISION_POSITION_ESTIMATE_DATA| decoded_sigmas(Autopilot::ArduPilot, &v.covariance).0;
+    let growth = (sigma(&at(21.0)) - sigma(&at(11.5))) / 9.5;
+    assert!((growth - Params::default().uncertainty.camera_mps).abs() < 0.02, "σ grows {growth} m/s");
+}
+
 #[test]
 fn px4_gets_variances_and_at_least_30_hz() {
     let mut c = companion(CompanionOptions::default());

@@ -154,6 +154,17 @@ struct CameraSegment {
     ned_m: [f64; 2],
 }
 
+/// The camera's measure of a DVL gap still open ([`InputFuser::camera_motion_since`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraFill {
+    /// The motion it measured, north and east, metres.
+    pub ned_m: [f64; 2],
+    /// The seconds of the gap it covered.
+    pub covered_s: f64,
+    /// The end of the newest image pair it measured, µs.
+    pub until_us: u64,
+}
+
 /// Most camera segments kept for a gap (a gap longer than this many images is mostly lost anyway).
 const MAX_CAMERA_SEGMENTS: usize = 512;
 
@@ -234,6 +245,16 @@ impl InputFuser {
             let share = overlap_us as f64 / (m.to_us - m.from_us) as f64;
             ([ned[0] + share * m.ned_m[0], ned[1] + share * m.ned_m[1]], covered_s + overlap_us as f64 * 1e-6)
         })
+    }
+
+    /// What the camera has measured of the motion after `from_us` (the last odometry sample, while the DVL is
+    /// silent), up to `to_us`: the motion (north, east, metres), the seconds it covered, and the end of the newest
+    /// image pair it measured (µs); `None` when no image pair overlaps that interval.
+    pub fn camera_motion_since(&self, from_us: u64, to_us: u64) -> Option<CameraFill> {
+        let until_us =
+            self.camera_motion.iter().filter(|m| m.to_us > from_us && m.from_us < to_us).map(|m| m.to_us).max()?;
+        let (ned_m, covered_s) = self.camera_motion_over(from_us, to_us);
+        Some(CameraFill { ned_m, covered_s, until_us: until_us.min(to_us) })
     }
 
     /// The altitude above the seabed at `t_us` (the last downward DISTANCE_SENSOR reading within its range, at

@@ -16,6 +16,10 @@ const MAX_ATTITUDE_AGE_S: f64 = 1.0;
 /// A DVL gap at least this long is announced in the dive log's events when the DVL is back, seconds.
 const MIN_ANNOUNCED_GAP_S: f64 = 1.0;
 
+/// The DVL silent this long is a gap that the camera's measured motion fills in the published estimate, seconds (a
+/// DVL reports at 4–8 Hz; while it reports, its own velocity propagates the estimate between deltas).
+const MIN_CAMERA_FILL_S: f64 = 1.0;
+
 /// The odometry's position is moved by the last velocity to a time at most this far from its update, seconds.
 const MAX_POSITION_EXTRAPOLATION_S: f64 = 1.0;
 
@@ -107,14 +111,19 @@ impl Companion {
     }
 
     /// The estimate at `t_us`, propagated from the last SLAM update with the last DVL velocity and the latest
-    /// attitude; `Err` says why there is none.
+    /// attitude; `Err` says why there is none. Once the DVL has been silent for `MIN_CAMERA_FILL_S`, what the
+    /// camera measured of the gap so far moves it instead, as it will fill the gap when the DVL is back
+    /// (`vision.motion_from_camera`), σ growing by `uncertainty.camera_mps` there: the estimate goes stale only
+    /// `max_propagation_s` after the last motion anything measured, not after the last DVL delta.
     pub fn estimate(&self, t_us: u64) -> Result<(Isometry3<f64>, f64, f64), &'static str> {
         let Some(u) = self.last_update else { return Err("no SLAM update yet") };
         if !u.on_map && self.map.as_ref().is_some_and(|m| m.publish_before_fix == super::PublishBeforeFix::Nothing) {
             return Err("not yet found on the map");
         }
         let dt_s = t_us.saturating_sub(u.t_us) as f64 / US;
-        if dt_s > self.params.max_propagation_s {
+        let camera = self.fuser.camera_motion_since(u.t_us, t_us).filter(|_| dt_s >= MIN_CAMERA_FILL_S);
+        let measured_until_us = camera.map_or(u.t_us, |c| c.until_us.max(u.t_us));
+        if t_us.saturating_sub(measured_until_us) as f64 / US > self.params.max_propagation_s {
             return Err("stale: no odometry");
         }
         let attitude = self
@@ -123,10 +132,17 @@ impl Companion {
             .filter(|(t, _)| t.abs_diff(t_us) as f64 / US <= MAX_ATTITUDE_AGE_S)
             .map_or(u.odom_from_body.rotation, |(_, q)| q);
         let v_body = self.fuser.last_velocity_body().unwrap_or_else(Vector3::zeros);
-        let position = u.odom_from_body.translation.vector + attitude * v_body * dt_s;
+        let velocity = attitude * v_body;
+        let (camera_m, camera_s) = camera.map_or(([0.0; 2], 0.0), |c| (c.ned_m, c.covered_s.min(dt_s)));
+        // The held velocity moves the time the camera did not cover, and the depth throughout.
+        let held_s = dt_s - camera_s;
+        let moved =
+            Vector3::new(camera_m[0] + velocity.x * held_s, camera_m[1] + velocity.y * held_s, velocity.z * dt_s);
+        let position = u.odom_from_body.translation.vector + moved;
         let odom_from_body = Isometry3::from_parts(Translation3::from(position), attitude);
         let pose = u.map_from_odom * odom_from_body;
-        let sigma = u.position_sigma_m + self.params.propagation_sigma_mps * dt_s;
+        let camera_mps = self.slam.params().uncertainty.camera_mps;
+        let sigma = u.position_sigma_m + self.params.propagation_sigma_mps * held_s + camera_mps * camera_s;
         if sigma.is_nan() || sigma > self.params.max_position_sigma_m {
             return Err("too uncertain");
         }
