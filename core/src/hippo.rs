@@ -221,7 +221,7 @@ struct OdometryState {
     /// estimate against the map (`sigma_growth_m`); the published σ, against the world, adds this in quadrature.
     #[serde(default)]
     map_sigma_m: f64,
-    /// Odometry path length since the start, metres.
+    /// Odometry path length since the map began (a dive on a loaded map goes on from it), metres.
     #[serde(default)]
     path_m: f64,
     /// Position σ grown from motion odometry did not measure (bridged or lost) since the estimate was last
@@ -1040,6 +1040,11 @@ impl Hippo3d {
         let cell_size = [pc.cell_size_xy_m, pc.cell_size_z_m, std::f64::consts::TAU / pc.n_yaw as f64];
         self.pose_cells.reset(centre);
         let odom_now = level_pose(Vector3::zeros(), yaw_now);
+        // On a loaded map the path goes on a fix window past its newest experience's: every place of an earlier dive
+        // was mapped at least that long ago, in path (`reanchor_when_displaced`; the path between dives is unknown).
+        let start_path_m = self.map.as_ref().map_or(0.0, |m| {
+            m.experiences().iter().map(|e| e.path_m).fold(0.0, f64::max) + self.params.relocalisation.fix_window_m
+        });
         let state = OdometryState {
             t_us: input.t_us,
             ned_from_body: input.ned_from_body,
@@ -1051,7 +1056,7 @@ impl Hippo3d {
             sigma_since_us: input.t_us,
             map_sigma_m: 0.0,
             unverified_since_us: input.t_us,
-            path_m: 0.0,
+            path_m: start_path_m,
             unverified_m: 0.0,
             unmeasured_since_experience_m: 0.0,
         };
