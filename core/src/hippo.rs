@@ -971,7 +971,16 @@ impl Hippo3d {
         let experience_from_body = map.experiences()[fix.experience].map_from_experience.inverse() * found;
         self.pose_cells.reset(map.cell_of_body(fix.experience, &experience_from_body));
         let from_to = current_from_body * experience_from_body.inverse();
-        map.close_loop(from, fix.experience, from_to, input.t_us, state.unmeasured_since_experience_m);
+        // The link carries what odometry did not measure since the current experience and, for a displaced estimate
+        // (whose odometry measured everything but is wrong), the fix itself: registered recognitions, each known to
+        // about `closure_image_sigma_m`, as a visit's closure link weighs (not as motion the DVL measured, which would
+        // hold the map to the fix as firmly as to its odometry).
+        let fix_sigma_m = match search {
+            Reanchoring::AfterLoss => 0.0,
+            Reanchoring::Displaced => fix.spread_m.max(self.params.experience_map.closure_image_sigma_m),
+        };
+        let unmeasured_m = state.unmeasured_since_experience_m.hypot(fix_sigma_m);
+        map.close_loop(from, fix.experience, from_to, input.t_us, unmeasured_m);
         map.set_current(fix.experience);
         state.odom_at_experience = odom_now * experience_from_body.inverse();
         state.unmeasured_since_experience_m = 0.0;
