@@ -55,6 +55,18 @@ fn dvl_delta(forward_m: f32, dt_us: u64) -> MavMessage {
 /// Drives a vehicle going forward at 0.5 m/s (heading north) from `t0_s` to `t1_s`: attitude at 50 Hz, DVL at
 /// 5 Hz, ticks every 10 ms, an autopilot HEARTBEAT every second. Returns every message sent.
 fn drive(c: &mut Companion, t0_s: f64, t1_s: f64, dvl: bool) -> Vec<(MavHeader, MavMessage)> {
+    drive_timed(c, t0_s, t1_s, dvl, |_, _| {}).into_iter().map(|(_, m)| m).collect()
+}
+
+/// [`drive`], calling `each_tick` with the companion and the time (µs) after each tick's messages, and returning
+/// every message sent with the time it was sent at.
+fn drive_timed(
+    c: &mut Companion,
+    t0_s: f64,
+    t1_s: f64,
+    dvl: bool,
+    mut each_tick: impl FnMut(&mut Companion, u64),
+) -> Vec<(u64, (MavHeader, MavMessage))> {
     let mut sent = Vec::new();
     let mut k = (t0_s * 100.0).round() as u64;
     while (k as f64) / 100.0 < t1_s {
@@ -69,7 +81,8 @@ fn drive(c: &mut Companion, t0_s: f64, t1_s: f64, dvl: bool) -> Vec<(MavHeader, 
         if dvl && k % 20 == 0 {
             c.on_mavlink(t_us, &DVL, &dvl_delta(0.1, 200_000));
         }
-        sent.extend(c.drain().messages);
+        each_tick(c, t_us);
+        sent.extend(c.drain().messages.into_iter().map(|m| (t_us, m)));
         k += 1;
     }
     sent
@@ -234,21 +247,12 @@ fn estimates_flow_through_a_gap_the_camera_measures() {
     let mut c = companion(CompanionOptions::default());
     drive(&mut c, 0.0, 10.0, true);
     // The DVL goes silent at 10 s; the camera registers an image pair every 0.5 s until 22 s: no motion.
-    let mut sent = Vec::new();
-    for k in 1000..2800u64 {
-        let t_us = 1_000_000_000 + k * 10_000;
-        c.tick(t_us);
-        if k % 100 == 0 {
-            c.on_mavlink(t_us, &AUTOPILOT, &heartbeat(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA));
-        }
-        if k % 2 == 0 {
-            c.on_mavlink(t_us, &AUTOPILOT, &attitude((k * 10) as u32, 0.0));
-        }
+    let sent = drive_timed(&mut c, 10.0, 28.0, false, |c, t_us| {
+        let k = (t_us - 1_000_000_000) / 10_000;
         if k % 50 == 0 && k <= 2200 {
             c.on_camera_motion(t_us - 500_000, t_us, 0.0, [0.0, 0.0]);
         }
-        sent.extend(c.drain().messages.into_iter().map(|m| (t_us, m)));
-    }
+    });
     let est: Vec<(u64, VISION_POSITION_ESTIMATE_DATA)> = sent
         .iter()
         .filter_map(|(t, (_, m))| match m {

@@ -913,6 +913,10 @@ impl Hippo3d {
         search: Reanchoring,
         events: &mut Vec<MapEvent>,
     ) {
+        if recognised.is_empty() {
+            // Nothing to gather (the window's forgetting waits for the next recognition: it keeps the same ones).
+            return;
+        }
         let r = self.params.relocalisation.clone();
         let match_m = self.params.experience_map.match_distance_m;
         let map = self.map.as_mut().expect("the map exists once odometry has started");

@@ -215,6 +215,13 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
     );
 }
 
+/// A new SLAM with the default parameters, its search for a displaced estimate on or off.
+fn searching_when_displaced(on: bool) -> Hippo3d {
+    let mut params = Params::default();
+    params.relocalisation.reanchor_when_displaced = on;
+    Hippo3d::new(params).unwrap()
+}
+
 /// A jump odometry does not know about (a DVL glitch: one second of deltas reports 3 m of sideways motion that did
 /// not happen, not flagged as lost, so σ does not grow and no lock-loss search starts): the estimate is 3 m off,
 /// farther from the mapped places than the map's visits match. Registered recognitions of places mapped a lap ago
@@ -223,9 +230,7 @@ fn after_a_lost_stretch_recognitions_re_anchor_the_estimate() {
 #[test]
 fn recognitions_of_places_mapped_long_ago_re_anchor_a_displaced_estimate() {
     let run_with = |when_displaced: bool| {
-        let mut params = Params::default();
-        params.relocalisation.reanchor_when_displaced = when_displaced;
-        let mut slam = Hippo3d::new(params).unwrap();
+        let mut slam = searching_when_displaced(when_displaced);
         let mut samples = dive_measured(8, 0.0, 2.0, 1_000_000_000, None, false, true);
         let lap_steps = samples.len() / 2;
         let glitch = lap_steps + lap_steps / 4..lap_steps + lap_steps / 4 + 10;
@@ -254,9 +259,7 @@ fn recognitions_of_places_mapped_long_ago_re_anchor_a_displaced_estimate() {
 #[test]
 fn wrong_matches_of_mapped_places_do_not_re_anchor_a_good_estimate() {
     let run_with = |when_displaced: bool| {
-        let mut params = Params::default();
-        params.relocalisation.reanchor_when_displaced = when_displaced;
-        let mut slam = Hippo3d::new(params).unwrap();
+        let mut slam = searching_when_displaced(when_displaced);
         let mut samples = dive_measured(9, 0.0, 3.0, 1_000_000_000, None, false, true);
         let lap_steps = samples.len() / 3;
         let mut rng = ChaCha8Rng::seed_from_u64(90);
