@@ -96,10 +96,11 @@ pub struct MultiDiveArgs {
 /// `bench dives`.
 #[derive(Args)]
 pub struct DivesArgs {
-    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-4; with --held-out, 101-110).
+    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-4; with --held-out, 101-110; the fresh held-out
+    /// range is 201-210).
     #[arg(long)]
     pub seeds: Option<String>,
-    /// Run the held-out seeds (README), on which no parameter was chosen.
+    /// Run the held-out seeds (README: 101-110 and 201-210), on which no parameter was chosen.
     #[arg(long)]
     pub held_out: bool,
     /// Scenarios of sitl/scenarios/, comma-separated.

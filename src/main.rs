@@ -30,7 +30,7 @@ fn main() -> Result<()> {
         Command::Bench { bench: Bench::PlaceRecognition(args) } => place_recognition(args),
         Command::Bench { bench: Bench::Dives(a) } => {
             let params = cli::load_params(a.params.as_deref())?;
-            let default = if a.held_out { "101-110" } else { bench_dives::DEVELOPMENT_SEEDS };
+            let default = if a.held_out { bench_dives::DEFAULT_HELD_OUT_SEEDS } else { bench_dives::DEVELOPMENT_SEEDS };
             let seeds = bench_dives::parse_seeds(a.seeds.as_deref().unwrap_or(default)).map_err(anyhow::Error::msg)?;
             let scenarios: Vec<String> = a.scenarios.split(',').map(|s| s.trim().to_string()).collect();
             let scenarios_dir = std::path::Path::new("sitl/scenarios");
@@ -40,7 +40,7 @@ fn main() -> Result<()> {
         Command::Bench { bench: Bench::MultiDive(a) } => {
             let params = cli::load_params(a.params.as_deref())?;
             let seed = a.seed.unwrap_or(if a.held_out { 101 } else { 1 });
-            if a.held_out != bench_dives::HELD_OUT_SEEDS.contains(&seed) {
+            if a.held_out != bench_dives::is_held_out(seed) {
                 bail!(
                     "seed {seed}: the held-out seeds {:?} go with --held-out, and only they",
                     bench_dives::HELD_OUT_SEEDS

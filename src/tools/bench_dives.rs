@@ -5,8 +5,9 @@
 //! than 1 m), and for each DVL lock loss the error before it, just after it, and the path travelled until the error
 //! is back under 1.5× its pre-loss value.
 //!
-//! Parameters are chosen on the development seeds only (`--seeds`, default 1–2); `--held-out` runs the range
-//! written in the README (101–110), on which nothing was tuned.
+//! Parameters are chosen on the development seeds only (`--seeds`, default 1–4; every seed outside the held-out
+//! ranges is a development seed); `--held-out` runs the ranges written in the README (101–110, and 201–210 with
+//! `--seeds`), on which nothing was tuned.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -24,8 +25,16 @@ use crate::io::tum::{self, TimedPose};
 use crate::replay::{self, ReplayOptions, ReplaySink};
 use crate::tools::eval;
 
-/// The held-out seeds (README, "Seeds: development and held out").
-pub const HELD_OUT_SEEDS: std::ops::RangeInclusive<u64> = 101..=110;
+/// The held-out seeds (README, "Seeds: development and held out"): 101–110, the first range, and 201–210, declared
+/// fresh on 2026-12-25 once 101–110 had been looked into (its figures are no longer clean).
+pub const HELD_OUT_SEEDS: [std::ops::RangeInclusive<u64>; 2] = [101..=110, 201..=210];
+/// The held-out seeds `--held-out` runs without `--seeds`.
+pub const DEFAULT_HELD_OUT_SEEDS: &str = "101-110";
+
+/// Whether `seed` is held out (on which nothing may be tuned).
+pub fn is_held_out(seed: u64) -> bool {
+    HELD_OUT_SEEDS.iter().any(|r| r.contains(&seed))
+}
 /// The development seeds' default.
 pub const DEVELOPMENT_SEEDS: &str = "1-4";
 /// The scenarios of the evaluation.
@@ -474,10 +483,10 @@ pub fn run(
     dives: &Path,
 ) -> Result<DivesResult> {
     if held_out {
-        if let Some(s) = seeds.iter().find(|s| !HELD_OUT_SEEDS.contains(s)) {
-            bail!("--held-out: seed {s} is not in the held-out range {HELD_OUT_SEEDS:?} (README)");
+        if let Some(s) = seeds.iter().find(|&&s| !is_held_out(s)) {
+            bail!("--held-out: seed {s} is not in the held-out ranges {HELD_OUT_SEEDS:?} (README)");
         }
-    } else if let Some(s) = seeds.iter().find(|s| HELD_OUT_SEEDS.contains(s)) {
+    } else if let Some(s) = seeds.iter().find(|&&s| is_held_out(s)) {
         bail!("seed {s} is held out: use --held-out to run it (and tune nothing on it)");
     }
     let mut runs = Vec::new();
@@ -578,6 +587,18 @@ mod tests {
         assert_eq!(parse_seeds("101-103"), Ok(vec![101, 102, 103]));
         assert_eq!(parse_seeds("1,5"), Ok(vec![1, 5]));
         assert!(parse_seeds("x").is_err());
+    }
+
+    #[test]
+    fn both_held_out_ranges_are_refused_without_held_out() {
+        for seed in [101, 110, 201, 210] {
+            assert!(is_held_out(seed), "{seed}");
+        }
+        for seed in [1, 8, 100, 111, 200, 211, 501] {
+            assert!(!is_held_out(seed), "{seed}");
+        }
+        let refused = run(&ProgramParams::default(), Path::new("."), &["quay".into()], &[205], false, Path::new("."));
+        assert!(refused.unwrap_err().to_string().contains("held out"));
     }
 
     #[test]
