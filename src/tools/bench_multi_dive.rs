@@ -61,6 +61,11 @@ pub struct SiteRun {
     pub error_after_fix_m: Option<f64>,
     /// See `error_after_fix_m`.
     pub false_relocalisations: usize,
+    /// The ratio no dive 2 placed on dive 1's map can beat: dive 2 exact until its fix, then each of its true
+    /// positions off by the error of dive 1's map there (the experience made nearest to it, its map position against
+    /// where dive 1 truly was when it was made, in the site frame), over dead reckoning's ATE (NaN without a fix).
+    /// A map whose heading the first dive could not observe sets it.
+    pub map_floor_ratio: f64,
     /// Dive 2's loop closures with the map and without.
     pub with_map_closures: usize,
     /// See `with_map_closures`.
@@ -156,6 +161,8 @@ pub fn run_site(
         with_map.error_over_time.get(i).map(|(_, e)| *e)
     });
     let map_experiences = report.loaded_experiences;
+    let made = made_in_site(&map, &site_truth(&first_dir, start1)?, start1)?;
+    let map_floor_ratio = map_floor_m(&made, &truth, fixed_at as f64 * 1e-6) / dr.ate_rmse_m;
     Ok(SiteRun {
         scenario: name.to_string(),
         seed,
@@ -174,9 +181,42 @@ pub fn run_site(
         relocalised_after_m: report.relocalised_after_m,
         error_after_fix_m,
         false_relocalisations: usize::from(error_after_fix_m.is_some_and(|e| e > FALSE_FIX_M)),
+        map_floor_ratio,
         with_map_closures: on_map.loop_closures,
         without_map_closures: alone.loop_closures,
     })
+}
+
+/// Each experience of the map file `map` (a first dive's, in its map frame from the dive's start `start`): its map
+/// position in the site frame, and where that dive truly was when it was made (`truth`, in the site frame).
+fn made_in_site(map: &Path, truth: &[TimedPose], start: Vector3<f64>) -> Result<Vec<(Vector3<f64>, Vector3<f64>)>> {
+    let file = crate::io::map_file::MapFile::load(map)?;
+    let experiences = file.slam.experience_map().map(|m| m.experiences().to_vec()).unwrap_or_default();
+    let at: Vec<TimedPose> =
+        experiences.iter().map(|e| (e.t_us as f64 * 1e-6, Translation3::from(start) * e.map_from_experience)).collect();
+    Ok(eval::associate(truth, &at, 0.05)
+        .into_iter()
+        .map(|((_, mapped), (_, true_pose))| (mapped.translation.vector, true_pose.translation.vector))
+        .collect())
+}
+
+/// The RMS error of a dive placed exactly on a map (`made`: each experience's map position and true position,
+/// site frame) from `fixed_at_s` on, and exact before: at each true pose of `truth` (site frame), the map's error
+/// at the experience made nearest to it, metres (NaN without experiences or poses).
+fn map_floor_m(made: &[(Vector3<f64>, Vector3<f64>)], truth: &[TimedPose], fixed_at_s: f64) -> f64 {
+    if made.is_empty() || truth.is_empty() {
+        return f64::NAN;
+    }
+    let squares: f64 = truth
+        .iter()
+        .filter(|(t, _)| *t >= fixed_at_s)
+        .map(|(_, pose)| {
+            let p = pose.translation.vector;
+            let nearest = made.iter().min_by(|a, b| (a.1 - p).norm().total_cmp(&(b.1 - p).norm()));
+            nearest.map_or(0.0, |(mapped, true_at)| (mapped - true_at).norm_squared())
+        })
+        .sum();
+    (squares / truth.len() as f64).sqrt()
 }
 
 /// Runs the sites (all of [`SITES`] unless `only` names some) on dive-1 seed `seed`.
@@ -200,7 +240,7 @@ pub fn run(
 fn run_line(r: &SiteRun) -> String {
     let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.1}"));
     format!(
-        "{:<15} {:>4} {:>5} {:>4}  {:>8.2}  {:>9.2} {:>6.3}  {:>9.2} {:>6.3}  {:>11}  {:>8}  {:>5}  {:>6} {:>5.2} MB ({:.2} MB/100 exp) {:.3} s",
+        "{:<15} {:>4} {:>5} {:>4}  {:>8.2}  {:>9.2} {:>6.3} {:>6.3}  {:>9.2} {:>6.3}  {:>11}  {:>8}  {:>5}  {:>6} {:>5.2} MB ({:.2} MB/100 exp) {:.3} s",
         r.scenario,
         r.seed,
         r.second_seed,
@@ -208,6 +248,7 @@ fn run_line(r: &SiteRun) -> String {
         r.dead_reckoning_ate_m,
         r.with_map_ate_m,
         r.with_map_ratio,
+        r.map_floor_ratio,
         r.without_map_ate_m,
         r.without_map_ratio,
         opt(r.relocalised_after_m),
@@ -225,10 +266,28 @@ impl MultiDiveResult {
     pub fn text(&self) -> String {
         let mut lines = vec![
             "bench multi-dive: dive 2 of each site, in the site frame".to_string(),
-            "scenario        seed seed2 from  DR ATE m  map ATE m  ratio  alone ATE  ratio  found after m  error m  false  map: experiences, size, load".to_string(),
+            "scenario        seed seed2 from  DR ATE m  map ATE m  ratio  floor  alone ATE  ratio  found after m  error m  false  map: experiences, size, load".to_string(),
         ];
         lines.extend(self.runs.iter().map(run_line));
         lines.push(format!("with the map: median ratio {:.3}, worst {:.3}", self.median_ratio, self.worst_ratio));
         lines.join("\n")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_map_floor_is_the_error_of_the_nearest_experience_after_the_fix() {
+        // Two experiences: one where it was made, one 1 m off (north). Four true poses, two of them before the fix.
+        let made =
+            [(Vector3::new(0.0, 0.0, 0.0), Vector3::zeros()), (Vector3::new(11.0, 0.0, 0.0), Vector3::x() * 10.0)];
+        let at = |t: f64, north: f64| (t, Isometry3::translation(north, 0.5, 0.0));
+        let truth = [at(0.0, 9.0), at(1.0, 1.0), at(2.0, 9.5), at(3.0, 0.5)];
+        // After the fix at 2 s: one pose near the 1 m error, one near the exact one; before it, exact.
+        assert!((map_floor_m(&made, &truth, 2.0) - (1.0f64 / 4.0).sqrt()).abs() < 1e-12);
+        assert!((map_floor_m(&made, &truth, 0.0) - (2.0f64 / 4.0).sqrt()).abs() < 1e-12);
+        assert!(map_floor_m(&[], &truth, 0.0).is_nan());
     }
 }
