@@ -162,7 +162,10 @@ pub fn run_site(
     });
     let map_experiences = report.loaded_experiences;
     let made = made_in_site(&map, &site_truth(&first_dir, start1)?, start1)?;
-    let map_floor_ratio = map_floor_m(&made, &truth, fixed_at as f64 * 1e-6) / dr.ate_rmse_m;
+    let map_floor_ratio = match on_map_out.relocalised {
+        Some((t_us, _)) => map_floor_m(&made, &truth, t_us as f64 * 1e-6) / dr.ate_rmse_m,
+        None => f64::NAN,
+    };
     Ok(SiteRun {
         scenario: name.to_string(),
         seed,
