@@ -45,6 +45,17 @@ const AFTER_CLOSURE_S: f64 = 3.0;
 const FALSE_CLOSURE_M: f64 = 1.0;
 /// A DVL silence longer than this is a lock loss, seconds.
 const LOSS_MIN_S: f64 = 2.0;
+/// A lock loss is on a revisited path when, within `RECOVERY_PATH_M` of true path after the DVL came back, the
+/// vehicle passes within `REVISIT_M` horizontally (and `REVISIT_DEPTH_M` in depth) of where it was at least
+/// `REVISIT_MIN_AGE_S` before the loss began: an earlier pass the map holds, which recognition can re-anchor on
+/// (the place-recognition bench's "same place" without the heading). Elsewhere (a first pass) nothing can.
+const REVISIT_M: f64 = 2.0;
+/// See `REVISIT_M`, metres.
+const REVISIT_DEPTH_M: f64 = 1.0;
+/// See `REVISIT_M`, seconds.
+const REVISIT_MIN_AGE_S: f64 = 30.0;
+/// The recovery distance after a lock loss, metres of true path.
+const RECOVERY_PATH_M: f64 = 30.0;
 
 /// The seeds of `--seeds`: `N` is seed N (a dive's seed names the dive, unlike Case Study One's count of runs),
 /// `A-B` the range, `a,b,c` the list.
@@ -69,6 +80,8 @@ pub struct LockLoss {
     /// True path travelled after the loss until the error was back under 1.5× its pre-loss value (and 0.3 m at
     /// least), metres; `None`: never in this dive.
     pub recovered_after_m: Option<f64>,
+    /// The path within 30 m after the loss revisits an earlier pass (`REVISIT_M`): the target is on these.
+    pub on_revisited_path: bool,
 }
 
 /// One dive's result.
@@ -144,6 +157,11 @@ pub struct RatioSummary {
     pub lock_losses: usize,
     /// See `lock_losses`.
     pub recovered_within_30m: usize,
+    /// Of `lock_losses`, those on a revisited path ([`LockLoss::on_revisited_path`]), and how many of them
+    /// recovered within 30 m of travel (the target: all).
+    pub lock_losses_on_revisited_path: usize,
+    /// See `lock_losses_on_revisited_path`.
+    pub recovered_within_30m_on_revisited_path: usize,
 }
 
 /// The whole evaluation.
@@ -309,6 +327,32 @@ fn error_at(errors: &[(f64, f64)], t: f64) -> Option<f64> {
 }
 
 /// True path length between two times, metres.
+/// Whether the true path within `RECOVERY_PATH_M` after `t1` (the DVL back) passes where the vehicle was at
+/// least `REVISIT_MIN_AGE_S` before `t0` (the loss's start), within `REVISIT_M` horizontally and
+/// `REVISIT_DEPTH_M` in depth.
+fn revisits_after(truth: &[TimedPose], t0: f64, t1: f64) -> bool {
+    let earlier = &truth[..truth.partition_point(|(t, _)| *t < t0 - REVISIT_MIN_AGE_S)];
+    let mut path_m = 0.0;
+    let after = &truth[truth.partition_point(|(t, _)| *t < t1)..];
+    for (i, (_, pose)) in after.iter().enumerate() {
+        if i > 0 {
+            path_m += (pose.translation.vector - after[i - 1].1.translation.vector).norm();
+        }
+        if path_m > RECOVERY_PATH_M {
+            break;
+        }
+        let p = pose.translation.vector;
+        let near = |(_, q): &TimedPose| {
+            let d = q.translation.vector - p;
+            d.x.hypot(d.y) <= REVISIT_M && d.z.abs() <= REVISIT_DEPTH_M
+        };
+        if earlier.iter().any(near) {
+            return true;
+        }
+    }
+    false
+}
+
 fn path_between(truth: &[TimedPose], t0: f64, t1: f64) -> f64 {
     let a = truth.partition_point(|(t, _)| *t < t0);
     let b = truth.partition_point(|(t, _)| *t <= t1);
@@ -408,6 +452,7 @@ pub(crate) fn score_dive(
                 error_before_m: before,
                 error_after_m: after,
                 recovered_after_m: recovered_at.map(|t| path_between(truth, t1, t)),
+                on_revisited_path: revisits_after(truth, t0, t1),
             })
         })
         .collect();
@@ -455,6 +500,11 @@ fn mean_of(values: impl Iterator<Item = f64>) -> f64 {
     numbers.iter().sum::<f64>() / numbers.len() as f64
 }
 
+/// Back under 1.5× its pre-loss error within `RECOVERY_PATH_M` of travel.
+fn recovered_within(loss: &LockLoss) -> bool {
+    loss.recovered_after_m.is_some_and(|m| m <= RECOVERY_PATH_M)
+}
+
 fn summarise(runs: &[&DiveRun]) -> RatioSummary {
     let (median, worst) = median_and_worst(runs.iter().map(|r| r.ratio).collect());
     let losses: Vec<&LockLoss> = runs.iter().flat_map(|r| &r.lock_losses).collect();
@@ -469,7 +519,12 @@ fn summarise(runs: &[&DiveRun]) -> RatioSummary {
         sigma_coverage_before_first_closure: mean_of(runs.iter().map(|r| r.sigma_coverage_before_first_closure)),
         sigma_coverage_after_first_closure: mean_of(runs.iter().map(|r| r.sigma_coverage_after_first_closure)),
         lock_losses: losses.len(),
-        recovered_within_30m: losses.iter().filter(|l| l.recovered_after_m.is_some_and(|m| m <= 30.0)).count(),
+        recovered_within_30m: losses.iter().filter(|l| recovered_within(l)).count(),
+        lock_losses_on_revisited_path: losses.iter().filter(|l| l.on_revisited_path).count(),
+        recovered_within_30m_on_revisited_path: losses
+            .iter()
+            .filter(|l| l.on_revisited_path && recovered_within(l))
+            .count(),
     }
 }
 
@@ -524,7 +579,8 @@ pub fn table(runs: &[DiveRun]) -> Vec<String> {
             .iter()
             .map(|l| {
                 let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{:.0}", m.max(0.0)));
-                format!("{:.1}→{:.1} ({rec})", l.error_before_m, l.error_after_m)
+                let first_pass = if l.on_revisited_path { "" } else { ", first pass" };
+                format!("{:.1}→{:.1} ({rec}{first_pass})", l.error_before_m, l.error_after_m)
             })
             .collect();
         lines.push(format!(
@@ -556,8 +612,8 @@ impl DivesResult {
         lines.extend(table(&self.runs));
         let row = |name: &str, s: &RatioSummary| {
             format!(
-                "{name:<15} {} dives: median ratio {:.3}, worst {:.3} (median first-pass floor {:.3}, after the first closure {:.3}), {} false closures, {}/{} lock losses recovered within 30 m, true error within 1σ {:.0} % of the time (per axis; honest: 68 %; before the first closure {:.0} %, after it {:.0} %)",
-                s.dives, s.median_ratio, s.worst_ratio, s.median_first_pass_floor_ratio, s.median_ratio_after_first_closure, s.false_closures, s.recovered_within_30m, s.lock_losses, 100.0 * s.sigma_coverage,
+                "{name:<15} {} dives: median ratio {:.3}, worst {:.3} (median first-pass floor {:.3}, after the first closure {:.3}), {} false closures, {}/{} lock losses recovered within 30 m ({}/{} on revisited paths), true error within 1σ {:.0} % of the time (per axis; honest: 68 %; before the first closure {:.0} %, after it {:.0} %)",
+                s.dives, s.median_ratio, s.worst_ratio, s.median_first_pass_floor_ratio, s.median_ratio_after_first_closure, s.false_closures, s.recovered_within_30m, s.lock_losses, s.recovered_within_30m_on_revisited_path, s.lock_losses_on_revisited_path, 100.0 * s.sigma_coverage,
                 100.0 * s.sigma_coverage_before_first_closure, 100.0 * s.sigma_coverage_after_first_closure
             )
         };
@@ -632,7 +688,7 @@ mod tests {
 
     #[test]
     fn the_summary_takes_the_median_and_the_worst() {
-        let run = |ratio: f64, recovered: Option<f64>| DiveRun {
+        let run = |ratio: f64, recovered: Option<f64>, on_revisited_path: bool| DiveRun {
             scenario: "s".into(),
             seed: 1,
             dead_reckoning_ate_m: 1.0,
@@ -648,6 +704,7 @@ mod tests {
                 error_before_m: 1.0,
                 error_after_m: 2.0,
                 recovered_after_m: recovered,
+                on_revisited_path,
             }],
             final_map_m: 0.5,
             dead_reckoning_at_experiences_m: 1.0,
@@ -657,12 +714,45 @@ mod tests {
             sigma_coverage_before_first_closure: if recovered.is_some() { 0.9 } else { f64::NAN },
             sigma_coverage_after_first_closure: 0.6,
         };
-        let runs = [run(0.3, Some(10.0)), run(0.9, None), run(0.5, Some(40.0)), run(0.4, Some(30.0))];
+        let runs = [
+            run(0.3, Some(10.0), true),
+            run(0.9, None, true),
+            run(0.5, Some(40.0), false),
+            run(0.4, Some(30.0), false),
+        ];
         let s = summarise(&runs.iter().collect::<Vec<_>>());
         assert_eq!((s.dives, s.median_ratio, s.worst_ratio), (4, 0.45, 0.9));
         assert_eq!((s.lock_losses, s.recovered_within_30m), (4, 2));
+        assert_eq!((s.lock_losses_on_revisited_path, s.recovered_within_30m_on_revisited_path), (2, 1));
         assert!((s.sigma_coverage_before_first_closure - 0.9).abs() < 1e-12, "a dive's NaN is left out of the mean");
         assert!((s.sigma_coverage_after_first_closure - 0.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_lock_loss_is_on_a_revisited_path_when_the_next_30_m_pass_an_older_pass() {
+        use nalgebra::Isometry3;
+        // Out along north at 0.5 m/s for 100 s (50 m), then back along a line 1.5 m (then 3 m) to the east.
+        let track = |east_back_m: f64| -> Vec<TimedPose> {
+            (0..=400)
+                .map(|i| {
+                    let t = i as f64 * 0.5;
+                    let (north, east) =
+                        if t <= 100.0 { (0.5 * t, 0.0) } else { (50.0 - 0.5 * (t - 100.0), east_back_m) };
+                    (t, Isometry3::translation(north, east, 5.0))
+                })
+                .collect()
+        };
+        let beside = track(1.5);
+        // A loss on the way back: the path after it runs along the way out.
+        assert!(revisits_after(&beside, 120.0, 125.0));
+        // A loss on the way out: nothing older than 30 s lies near the next 30 m (the path ahead is new).
+        assert!(!revisits_after(&beside, 40.0, 45.0));
+        // The way back 3 m from the way out is another path.
+        assert!(!revisits_after(&track(3.0), 120.0, 125.0));
+        // Shortly before the turn, the way back reaches the older way out within the next 30 m: revisited.
+        assert!(revisits_after(&beside, 90.0, 95.0));
+        // Earlier, the 30 m end before it does (the way out of the last 30 s before the loss is not older).
+        assert!(!revisits_after(&beside, 80.0, 85.0));
     }
 
     #[test]
