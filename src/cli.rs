@@ -73,7 +73,7 @@ pub enum Bench {
 /// `bench multi-dive`.
 #[derive(Args)]
 pub struct MultiDiveArgs {
-    /// Dive 1's seed (its world's too); dive 2 has this + 500 (default: development seed 1; --held-out: 101).
+    /// Dive 1's seed (its world's too); dive 2 has this + 500 (default: development seed 1; --held-out: 201).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Run a held-out seed (README), on which no parameter was chosen.
@@ -96,8 +96,8 @@ pub struct MultiDiveArgs {
 /// `bench dives`.
 #[derive(Args)]
 pub struct DivesArgs {
-    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-4; with --held-out, 101-110; the fresh held-out
-    /// range is 201-210).
+    /// Seeds: N, A-B or a,b,c (default: the development seeds 1-4; with --held-out, 201-210, the clean held-out
+    /// range; 101-110, looked into since, with --seeds).
     #[arg(long)]
     pub seeds: Option<String>,
     /// Run the held-out seeds (README: 101-110 and 201-210), on which no parameter was chosen.

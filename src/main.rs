@@ -39,7 +39,7 @@ fn main() -> Result<()> {
         }
         Command::Bench { bench: Bench::MultiDive(a) } => {
             let params = cli::load_params(a.params.as_deref())?;
-            let seed = a.seed.unwrap_or(if a.held_out { 101 } else { 1 });
+            let seed = a.seed.unwrap_or(if a.held_out { 201 } else { 1 });
             if a.held_out != bench_dives::is_held_out(seed) {
                 bail!(
                     "seed {seed}: the held-out seeds {:?} go with --held-out, and only they",

@@ -6,8 +6,8 @@
 //! is back under 1.5× its pre-loss value.
 //!
 //! Parameters are chosen on the development seeds only (`--seeds`, default 1–4; every seed outside the held-out
-//! ranges is a development seed); `--held-out` runs the ranges written in the README (101–110, and 201–210 with
-//! `--seeds`), on which nothing was tuned.
+//! ranges is a development seed); `--held-out` runs the ranges written in the README (201–210, the clean one, and
+//! 101–110 with `--seeds`), on which nothing was tuned.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -28,8 +28,8 @@ use crate::tools::eval;
 /// The held-out seeds (README, "Seeds: development and held out"): 101–110, the first range, and 201–210, declared
 /// fresh on 2026-12-25 once 101–110 had been looked into (its figures are no longer clean).
 pub const HELD_OUT_SEEDS: [std::ops::RangeInclusive<u64>; 2] = [101..=110, 201..=210];
-/// The held-out seeds `--held-out` runs without `--seeds`.
-pub const DEFAULT_HELD_OUT_SEEDS: &str = "101-110";
+/// The held-out seeds `--held-out` runs without `--seeds`: the range still clean (README).
+pub const DEFAULT_HELD_OUT_SEEDS: &str = "201-210";
 
 /// Whether `seed` is held out (on which nothing may be tuned).
 pub fn is_held_out(seed: u64) -> bool {
@@ -82,6 +82,9 @@ pub struct LockLoss {
     pub recovered_after_m: Option<f64>,
     /// The path within 30 m after the loss revisits an earlier pass (`REVISIT_M`): the target is on these.
     pub on_revisited_path: bool,
+    /// True path from the DVL's return to the dive's end, metres: under 30 m, a loss not yet recovered may still
+    /// be within the target.
+    pub path_left_m: f64,
 }
 
 /// One dive's result.
@@ -453,6 +456,7 @@ pub(crate) fn score_dive(
                 error_after_m: after,
                 recovered_after_m: recovered_at.map(|t| path_between(truth, t1, t)),
                 on_revisited_path: revisits_after(truth, t0, t1),
+                path_left_m: path_between(truth, t1, f64::INFINITY),
             })
         })
         .collect();
@@ -578,7 +582,11 @@ pub fn table(runs: &[DiveRun]) -> Vec<String> {
             .lock_losses
             .iter()
             .map(|l| {
-                let rec = l.recovered_after_m.map_or("never".to_string(), |m| format!("{:.0}", m.max(0.0)));
+                let rec = match l.recovered_after_m {
+                    Some(m) => format!("{:.0}", m.max(0.0)),
+                    None if l.path_left_m < RECOVERY_PATH_M => format!("not yet: {:.0} m left", l.path_left_m),
+                    None => "never".to_string(),
+                };
                 let first_pass = if l.on_revisited_path { "" } else { ", first pass" };
                 format!("{:.1}→{:.1} ({rec}{first_pass})", l.error_before_m, l.error_after_m)
             })
@@ -705,6 +713,7 @@ mod tests {
                 error_after_m: 2.0,
                 recovered_after_m: recovered,
                 on_revisited_path,
+                path_left_m: 100.0,
             }],
             final_map_m: 0.5,
             dead_reckoning_at_experiences_m: 1.0,
