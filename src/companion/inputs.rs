@@ -30,6 +30,13 @@ pub struct InputParams {
     /// A DVL gap (bottom lock lost, or deltas refused: no usable message) is bridged by holding the last body velocity
     /// for up to this long; the motion of the rest of a longer gap is lost (and the core's σ grows by it), seconds.
     pub max_dvl_gap_bridge_s: f64,
+    /// The camera's motion between two images is refused when its velocity differs from the last measured one (the
+    /// DVL's, or the camera's last accepted pair while the DVL is silent), in the level body frame, by more than
+    /// `camera_velocity_slack_mps` + this × the time since that one: an ROV does not accelerate faster, and a
+    /// registration that does (look-alike ripples, few features in a turn) is wrong. m/s².
+    pub camera_max_accel_mps2: f64,
+    /// See `camera_max_accel_mps2`: what the two measures may differ by at once, m/s.
+    pub camera_velocity_slack_mps: f64,
     /// Which barometer is the water-pressure (depth) sensor.
     pub depth_source: DepthSource,
     /// `auto` takes an instance as the depth sensor once its pressure has spanned this much (a diving vehicle) while
@@ -90,6 +97,8 @@ impl Default for InputParams {
             min_dvl_confidence: 0.0,
             max_speed_mps: 5.0,
             max_dvl_gap_bridge_s: 5.0,
+            camera_max_accel_mps2: 0.5,
+            camera_velocity_slack_mps: 0.3,
             depth_source: DepthSource::Auto,
             auto_depth_span_hpa: 50.0,
             auto_depth_deep_hpa: 200.0,
@@ -108,6 +117,8 @@ impl InputParams {
         positive("inputs.max_altitude_age_s", self.max_altitude_age_s)?;
         positive("inputs.max_speed_mps", self.max_speed_mps)?;
         positive("inputs.max_dvl_gap_bridge_s", self.max_dvl_gap_bridge_s)?;
+        positive("inputs.camera_max_accel_mps2", self.camera_max_accel_mps2)?;
+        positive("inputs.camera_velocity_slack_mps", self.camera_velocity_slack_mps)?;
         positive("inputs.auto_depth_span_hpa", self.auto_depth_span_hpa)?;
         positive("inputs.auto_depth_deep_hpa", self.auto_depth_deep_hpa)?;
         let c = self.min_dvl_confidence;
@@ -128,6 +139,9 @@ pub struct InputFuser {
     last_odometry_attitude: Option<UnitQuaternion<f64>>,
     /// The last DVL body velocity, m/s.
     last_velocity_body: Option<Vector3<f64>>,
+    /// The camera's last accepted image pair: when it ended (µs) and its velocity in the level body frame
+    /// (forward, starboard), m/s.
+    last_camera_velocity: Option<(u64, [f64; 2])>,
     /// Per barometer instance, what it has read.
     pressures: [Option<PressureSeen>; 3],
     /// The instance used for depth, and whether `auto` has settled on it.
@@ -181,6 +195,7 @@ impl InputFuser {
             last_odometry_us: None,
             last_odometry_attitude: None,
             last_velocity_body: None,
+            last_camera_velocity: None,
             pressures: [None; 3],
             gaps_bridged: 0,
             bridged_s: 0.0,
@@ -226,6 +241,16 @@ impl InputFuser {
             *self.rejected.entry("camera speed absurd").or_default() += 1;
             return;
         }
+        let velocity = [offset_m[0] / dt_s, offset_m[1] / dt_s];
+        if let Some((t_ref_us, reference)) = self.measured_velocity() {
+            let elapsed_s = to_us.saturating_sub(t_ref_us) as f64 * 1e-6;
+            let allowed = self.params.camera_velocity_slack_mps + self.params.camera_max_accel_mps2 * elapsed_s;
+            if (velocity[0] - reference[0]).hypot(velocity[1] - reference[1]) > allowed {
+                *self.rejected.entry("camera motion faster than the vehicle accelerates").or_default() += 1;
+                return;
+            }
+        }
+        self.last_camera_velocity = Some((to_us, velocity));
         let (s, c) = (attitude.euler_angles().2 - heading_change_rad).sin_cos();
         let [forward, starboard] = offset_m;
         let ned_m = [c * forward - s * starboard, s * forward + c * starboard];
@@ -235,6 +260,23 @@ impl InputFuser {
             self.camera_motion.remove(0);
         }
         self.camera_motion.push(CameraSegment { from_us, to_us, ned_m });
+    }
+
+    /// The newest measured velocity in the level body frame (forward, starboard, m/s) and when it was measured (µs):
+    /// the DVL's last, or the camera's last accepted image pair when that is newer (while the DVL is silent).
+    fn measured_velocity(&self) -> Option<(u64, [f64; 2])> {
+        let dvl = match (self.last_odometry_us, self.last_velocity_body, self.last_odometry_attitude) {
+            (Some(t_us), Some(v_body), Some(attitude)) => {
+                let ned = attitude * v_body;
+                let (s, c) = attitude.euler_angles().2.sin_cos();
+                Some((t_us, [c * ned.x + s * ned.y, -s * ned.x + c * ned.y]))
+            }
+            _ => None,
+        };
+        match (dvl, self.last_camera_velocity) {
+            (Some(d), Some(c)) => Some(if c.0 > d.0 { c } else { d }),
+            (d, c) => d.or(c),
+        }
     }
 
     /// The camera's motion over `from_us..to_us` (north, east, metres) and the seconds of it the camera covered:
@@ -580,5 +622,42 @@ mod tests {
         let odometry = fuser.on_dvl_delta(17_200_000, Vector3::new(0.08, 0.0, 0.0), 0.2).expect("a sample");
         assert_eq!((odometry.camera_s, odometry.bridged_s), (0.0, 5.0));
         assert!((odometry.lost_s - 2.8).abs() < 1e-9);
+    }
+
+    #[test]
+    fn camera_motion_faster_than_the_vehicle_accelerates_is_refused() {
+        let params = InputParams::default();
+        let (accel, slack) = (params.camera_max_accel_mps2, params.camera_velocity_slack_mps);
+        let mut fuser = InputFuser::new(params);
+        let east = std::f32::consts::FRAC_PI_2;
+        fuser.on_message(900_000, &heading(east));
+        // Heading east at 0.4 m/s; the DVL is silent from 1 s.
+        assert!(fuser.on_dvl_delta(1_000_000, Vector3::new(0.08, 0.0, 0.0), 0.2).is_some());
+        let camera = |fuser: &mut InputFuser, to_us: u64, offset_m: [f64; 2]| {
+            fuser.on_message(to_us, &heading(east));
+            fuser.on_camera_motion(to_us - 1_000_000, to_us, 0.0, offset_m);
+        };
+        // The camera sees the vehicle speed up by 0.1 m/s each second, as an ROV can: all taken.
+        camera(&mut fuser, 2_000_000, [0.5, 0.0]);
+        camera(&mut fuser, 3_000_000, [0.6, 0.0]);
+        // Then a registration 1.9 m to starboard in one second (look-alike ripples): refused, against the pair
+        // before it; the next right one is taken.
+        camera(&mut fuser, 4_000_000, [0.6, 1.9]);
+        camera(&mut fuser, 5_000_000, [0.7, 0.0]);
+        let refused = "camera motion faster than the vehicle accelerates";
+        assert_eq!(fuser.rejected.get(refused), Some(&1));
+        // What is allowed grows with the time since the last measure: after two seconds without one, a change
+        // of slack + 2 × accel less a little is taken (a vehicle that did speed up is not refused for ever).
+        camera(&mut fuser, 7_000_000, [0.7 + slack + 2.0 * accel - 0.05, 0.0]);
+        assert_eq!(fuser.rejected.get(refused), Some(&1));
+        fuser.on_message(7_950_000, &heading(east));
+        let odometry = fuser.on_dvl_delta(8_000_000, Vector3::new(0.08, 0.0, 0.0), 0.2).expect("a sample");
+        // The camera measured 1–3, 4–5 and 6–7 s of the gap (1.0–7.8 s); the refused second (3–4 s), the one
+        // without an image (5–6 s) and the 0.8 s after the last image are bridged.
+        assert!((odometry.camera_s - 4.0).abs() < 1e-9, "{odometry:?}");
+        assert!((odometry.bridged_s - 2.8).abs() < 1e-9 && odometry.lost_s == 0.0, "{odometry:?}");
+        let BodyMotion::Delta(d) = odometry.motion else { panic!("a delta") };
+        let ned = odometry.ned_from_body * d;
+        assert!(ned.x.abs() < 1e-5, "nothing to starboard (south): {ned:?}");
     }
 }
